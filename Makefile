@@ -1,0 +1,35 @@
+# needlesim: two commands do all the set-up on a fresh machine.
+#   make demo   -> creates .venv, installs everything, runs the main job on the embedded default data
+#   make test   -> creates .venv, installs everything (with dev extras), runs the test suite
+PYTHON ?= python3
+VENV   ?= .venv
+PY      = $(VENV)/bin/python
+PIP     = $(PY) -m pip
+# The CPU build of torch. On these machines the wheel lies on disk; elsewhere use
+#   pip install torch==$(TORCH_VERSION) --index-url https://download.pytorch.org/whl/cpu
+TORCH_VERSION ?= 2.13.0
+export MUJOCO_GL ?= egl
+export PYOPENGL_PLATFORM ?= egl
+
+.PHONY: venv demo test bench clean-venv
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PIP) install --upgrade pip
+	$(PIP) install "torch==$(TORCH_VERSION)"
+	$(PIP) install -e ".[dev,ray]"
+	touch $@
+
+venv: $(VENV)/.installed
+
+demo: venv
+	$(PY) -m needlesim.demo
+
+test: venv
+	$(PY) -m pytest -n 2 -q
+
+bench: venv
+	for f in benchmarks/bench_*.py; do $(PY) $$f || exit 1; done
+
+clean-venv:
+	rm -rf $(VENV)
