@@ -1,0 +1,34 @@
+"""needlesim: steering bevel-tip flexible needles through the brain.
+
+A simulator and planning benchmark reproducing and extending FNPG-NH (Shah & Patel,
+IEEE RA-L). Importing the package registers the Gymnasium environment
+``needlesim/NeedleSteering-v0``; heavy libraries (FCL, MuJoCo, torch, OMPL) load only
+when the module that needs them is imported.
+
+Layers (lower never imports higher): ``kinematics`` -> ``labels``/``scene`` ->
+``collision``/``distance`` -> ``env`` -> ``planners`` -> ``evaluation``; ``render`` reads
+scenes and plans; ``anatomy`` builds scenes from MRI files.
+"""
+
+from __future__ import annotations
+
+import gymnasium
+
+__version__ = "0.1.0"
+
+ENV_ID = "needlesim/NeedleSteering-v0"
+MAX_EPISODE_STEPS = 30  # 150 mm maximum insertion / 5 mm per step (paper, III-B3)
+
+
+def _register() -> None:
+    if ENV_ID not in gymnasium.registry:
+        gymnasium.register(
+            id=ENV_ID,
+            entry_point="needlesim.env:NeedleSteeringEnv",
+            max_episode_steps=MAX_EPISODE_STEPS,
+        )
+
+
+_register()
+
+__all__ = ["ENV_ID", "MAX_EPISODE_STEPS", "__version__"]

@@ -1,0 +1,202 @@
+"""Per-plan metrics: the paper's five (section IV) and needlesim's extras.
+
+Paper definitions:
+
+- path length: total insertion depth from the start to the end, mm (steps x step length);
+- computation time: the planner's own planning time, s;
+- minimum distance from the critical structures (ventricles and vessels), mm, here over the
+  whole swept path (the arcs sampled densely), signed (negative inside a structure);
+- total rotation: sum of the absolute differences between successive control inputs
+  (the bevel angles), degrees;
+- length inside the tumor: arc length of the path whose label is tumor, mm.
+
+Extras: success (valid, i.e. re-checked without contact, and ending inside the target
+sphere), final distance to the target, minimum clearance per obstacle structure, the number
+of bevel flips (successive bevel angles differing by more than 90 degrees, wrapped to
+[-180, 180)), and the length of the shortest curvature-bounded path from the start pose to the
+target, which says whether the target was reachable at all within the maximum insertion depth.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from needlesim.kinematics import Pose, tip_direction
+from needlesim.labels import TUMOR
+from needlesim.plan import Plan
+
+
+@dataclass(frozen=True)
+class MetricsConfig:
+    """How plans are measured.
+
+    Attributes:
+        points_per_step: samples per 5 mm arc for the swept-path metrics (16 -> 0.31 mm).
+        max_insertion_depth: insertion bound for reachability, mm (paper: 150 mm).
+        flip_threshold_deg: a bevel change larger than this counts as a flip, degrees.
+        success_tolerance: slack on the target radius for success, mm.
+    """
+
+    points_per_step: int = 16
+    max_insertion_depth: float = 150.0
+    flip_threshold_deg: float = 90.0
+    success_tolerance: float = 1e-6
+
+    def __post_init__(self) -> None:
+        if int(self.points_per_step) < 1:
+            raise ValueError(f"points_per_step must be >= 1, got {self.points_per_step!r}")
+        if not self.max_insertion_depth > 0:
+            raise ValueError(f"max_insertion_depth must be > 0 mm, got {self.max_insertion_depth!r}")
+        if not 0 < self.flip_threshold_deg < 180:
+            raise ValueError(f"flip_threshold_deg must lie in (0, 180), got {self.flip_threshold_deg!r}")
+        if self.success_tolerance < 0:
+            raise ValueError(f"success_tolerance must be >= 0, got {self.success_tolerance!r}")
+
+
+def path_length(plan: Plan) -> float:
+    """Total insertion depth, mm (number of steps x step length: the paper's path length)."""
+    return float(plan.insertion_depth)
+
+
+def total_rotation_deg(actions: np.ndarray) -> float:
+    """Sum of |successive differences| of the control inputs (bevel angles in rad), degrees."""
+    actions = np.asarray(actions, dtype=np.float64).reshape(-1)
+    if actions.size < 2:
+        return 0.0
+    return float(np.degrees(np.abs(np.diff(actions)).sum()))
+
+
+def wrap_angle(angle: np.ndarray) -> np.ndarray:
+    """Angles (rad) wrapped to [-pi, pi)."""
+    return (np.asarray(angle, dtype=np.float64) + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def bevel_flips(actions: np.ndarray, threshold_deg: float = 90.0) -> int:
+    """Number of successive bevel-angle changes (wrapped) larger than ``threshold_deg``."""
+    actions = np.asarray(actions, dtype=np.float64).reshape(-1)
+    if actions.size < 2:
+        return 0
+    change = np.abs(wrap_angle(np.diff(actions)))
+    return int(np.count_nonzero(change > math.radians(threshold_deg)))
+
+
+def length_with_label(scene: object, points: np.ndarray, label: int = TUMOR) -> float:
+    """Length (mm) of the polyline ``points`` (N, 3) whose segments' midpoints carry ``label``.
+
+    Uses ``scene.label_at`` (nearest voxel), so the answer is exact up to the sampling step.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"points must have shape (N, 3), got {points.shape}")
+    if len(points) < 2:
+        return 0.0
+    segments = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    midpoints = 0.5 * (points[1:] + points[:-1])
+    inside = scene.label_at(midpoints) == label  # type: ignore[attr-defined]
+    return float(segments[inside].sum())
+
+
+def final_distance(plan: Plan) -> float:
+    """Distance from the final tip position to the target centre, mm."""
+    return float(np.linalg.norm(plan.positions[-1] - plan.target))
+
+
+def _cc_length(x: float, y: float, radius: float) -> float:
+    """Planar length of the turn-right-then-left path to (x, y) inside the left turning circle."""
+    from scipy.optimize import brentq
+
+    q = np.array([x, y])
+    c1 = np.array([0.0, -radius])
+
+    def second_centre(alpha: float) -> np.ndarray:
+        return c1 + 2.0 * radius * np.array([math.sin(alpha), math.cos(alpha)])
+
+    alpha = brentq(lambda a: float(np.linalg.norm(q - second_centre(a))) - radius, 0.0, math.pi, xtol=1e-12)
+    c2 = second_centre(alpha)
+    p1 = c1 + radius * np.array([math.sin(alpha), math.cos(alpha)])
+    start = math.atan2(p1[1] - c2[1], p1[0] - c2[0])
+    end = math.atan2(q[1] - c2[1], q[0] - c2[0])
+    beta = (end - start) % (2.0 * math.pi)  # counter-clockwise on the second circle
+    return radius * (alpha + beta)
+
+
+def shortest_reach_length(position: np.ndarray, direction: np.ndarray, target: np.ndarray, kappa: float) -> float:
+    """Length (mm) of the shortest forward path with curvature <= ``kappa`` to ``target``.
+
+    The final direction is free. The path lies in the plane of the start direction and the
+    target: an arc then a straight segment when the target lies outside the turning circle
+    (radius 1/kappa; exact), else a right-then-left pair of arcs (a feasible upper bound).
+    A bevel-tip needle reaches any curvature up to ``kappa`` by rolling (duty cycling).
+    Obstacles are ignored. ``kappa = 0`` allows only the straight ray (``inf`` off it).
+    """
+    position = np.asarray(position, dtype=np.float64)
+    direction = np.asarray(direction, dtype=np.float64)
+    direction = direction / np.linalg.norm(direction)
+    offset = np.asarray(target, dtype=np.float64) - position
+    x = float(offset @ direction)
+    y = float(np.linalg.norm(offset - x * direction))
+    if kappa <= 0:
+        return x if (y < 1e-9 and x >= 0) else math.inf
+    radius = 1.0 / kappa
+    centre_distance = math.hypot(x, y - radius)
+    if centre_distance >= radius:
+        tangent = math.sqrt(max(centre_distance * centre_distance - radius * radius, 0.0))
+        psi = math.atan2(y - radius, x) - math.acos(min(radius / centre_distance, 1.0))
+        arc = (psi + math.pi / 2.0) % (2.0 * math.pi)
+        if arc > 2.0 * math.pi - 1e-12:
+            arc = 0.0
+        return radius * arc + tangent
+    return _cc_length(x, y, radius)
+
+
+def clearance_metrics(scene: object, points: np.ndarray) -> dict[str, float | str]:
+    """Minimum signed clearance (mm) of ``points`` to each obstacle and overall.
+
+    Keys ``min_obstacle_distance_mm``, ``nearest_obstacle``, ``min_ventricle_distance_mm``,
+    ``min_vessel_distance_mm``; NaN (and "none") for structures the scene lacks.
+    """
+    from needlesim.distance import path_clearance
+    from needlesim.labels import OBSTACLES
+
+    present = set(scene.obstacles)  # type: ignore[attr-defined]
+    out: dict[str, float | str] = {}
+    best, nearest = math.inf, "none"
+    for name in OBSTACLES:
+        value = math.nan
+        if name in present:
+            value = float(path_clearance(scene, points, structures=(name,)).min_distance)
+            if value < best:
+                best, nearest = value, name
+        out[f"min_{name}_distance_mm"] = value
+    out["min_obstacle_distance_mm"] = best if nearest != "none" else math.nan
+    out["nearest_obstacle"] = nearest
+    return out
+
+
+def plan_metrics(scene: object, plan: Plan, *, valid: bool, config: MetricsConfig = MetricsConfig()) -> dict:
+    """Every metric of ``plan`` in ``scene`` as one flat dict (a row of ``plans.csv``).
+
+    ``valid`` is the validator's verdict (``needlesim.validation.validate_plan``); success
+    requires it and a final tip within the target radius.
+    """
+    points = plan.dense_points(int(config.points_per_step))
+    start = Pose.from_array(plan.poses[0])
+    reach = shortest_reach_length(start.position, tip_direction(start), plan.target, plan.kappa)
+    distance = final_distance(plan)
+    row: dict[str, float | int | bool | str] = {
+        "n_steps": plan.n_steps,
+        "path_length_mm": path_length(plan),
+        "computation_time_s": float(plan.computation_time),
+        "total_rotation_deg": total_rotation_deg(plan.actions),
+        "length_inside_tumor_mm": length_with_label(scene, points, TUMOR),
+        "final_distance_to_target_mm": distance,
+        "bevel_flips": bevel_flips(plan.actions, config.flip_threshold_deg),
+        "shortest_feasible_length_mm": reach,
+        "reachable": bool(reach - plan.target_radius <= config.max_insertion_depth),
+        "success": bool(valid and distance <= plan.target_radius + config.success_tolerance),
+    }
+    row.update(clearance_metrics(scene, points))
+    return row
