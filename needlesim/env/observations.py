@@ -45,7 +45,14 @@ from needlesim.kinematics import INSERTION_QUATERNION, rotation_matrix
 if TYPE_CHECKING:  # pragma: no cover
     from needlesim.env.config import EnvConfig
 
-__all__ = ["FEATURES", "OBSERVATION_MODES", "ObservationBuilder", "resolve_features"]
+__all__ = [
+    "FEATURES",
+    "OBSERVATION_MODES",
+    "ObservationBuilder",
+    "observation_layout",
+    "relative_quaternion",
+    "resolve_features",
+]
 
 FEATURES: dict[str, tuple[float, float]] = {
     "position": (-1.5, 1.5),
@@ -96,6 +103,22 @@ def resolve_features(observation: str | Sequence[str]) -> tuple[str, ...]:
     return names
 
 
+def observation_layout(
+    config: "EnvConfig",
+) -> tuple[tuple[str, ...], dict[str, int], np.ndarray, np.ndarray]:
+    """(feature names, name -> size, low (D,), high (D,)) of ``config.observation``."""
+    features = resolve_features(config.observation)
+    probes = config.probe_angles * len(config.probe_distances)
+    sizes = {name: _FIXED_SIZES.get(name, probes) for name in features}
+    lows: list[float] = []
+    highs: list[float] = []
+    for name in features:
+        low, high = FEATURES[name]
+        lows += [low] * sizes[name]
+        highs += [high] * sizes[name]
+    return features, sizes, np.asarray(lows, dtype=np.float32), np.asarray(highs, dtype=np.float32)
+
+
 def _conjugate(q: Sequence[float]) -> tuple[float, float, float, float]:
     return (-q[0], -q[1], -q[2], q[3])
 
@@ -135,7 +158,6 @@ class ObservationBuilder:
         target: np.ndarray,
         clearance: Callable[[np.ndarray], np.ndarray],
     ) -> None:
-        self.features = resolve_features(config.observation)
         self.config = config
         bounds = np.asarray(bounds, dtype=np.float64)
         self.centre = bounds.mean(axis=0)
@@ -143,15 +165,8 @@ class ObservationBuilder:
         self.target = np.asarray(target, dtype=np.float64)
         self.clearance_fn = clearance
         self._probe_local = _probe_points_local(config)
-        self.sizes = {n: _FIXED_SIZES.get(n, self._probe_local.shape[0]) for n in self.features}
+        self.features, self.sizes, self.low, self.high = observation_layout(config)
         self.size = int(sum(self.sizes.values()))
-        lows, highs = [], []
-        for name in self.features:
-            low, high = FEATURES[name]
-            lows += [low] * self.sizes[name]
-            highs += [high] * self.sizes[name]
-        self.low = np.asarray(lows, dtype=np.float32)
-        self.high = np.asarray(highs, dtype=np.float32)
 
     def space(self) -> spaces.Box:
         """The ``Box`` observation space of this mode."""

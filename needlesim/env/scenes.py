@@ -1,0 +1,93 @@
+"""Where the environment's scenes come from, and the per-process scene cache.
+
+A cohort is a list of *sources*: paths to scene files written by ``Scene.save`` (picklable,
+so vector environments can build an environment in each worker) or in-memory ``Scene``
+objects. Paths are loaded lazily, the first time an episode draws them, through
+:func:`load_scene`, which keeps one ``Scene`` per file and process: environments of a
+``DummyVecEnv`` share their scenes and the FCL objects and grids cached on them.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from pathlib import Path
+from typing import Sequence, Union
+
+from needlesim.scene import Scene
+
+__all__ = ["SceneSource", "load_scene", "resolve_sources", "SCENE_CACHE_SIZE"]
+
+SceneSource = Union[Path, Scene]
+
+SCENE_CACHE_SIZE = 32
+"""Scenes kept per process (the paper's 20 training volumes fit; a 256^3 scene with its
+grids is a few hundred MB, so the cache is bounded)."""
+
+
+@functools.lru_cache(maxsize=SCENE_CACHE_SIZE)
+def _load_cached(path: str, mtime_ns: int) -> Scene:
+    return Scene.load(path)
+
+
+def load_scene(path: str | os.PathLike[str]) -> Scene:
+    """The scene stored at ``path``, loaded once per process (reloaded if the file changes)."""
+    resolved = Path(path).expanduser().resolve()
+    if not resolved.is_file():
+        raise FileNotFoundError(f"scene file {resolved} does not exist")
+    return _load_cached(str(resolved), resolved.stat().st_mtime_ns)
+
+
+def _default_cohort() -> list[Path]:
+    try:
+        from needlesim.anatomy.cohort import cohort_scene_paths
+    except ImportError as error:  # pragma: no cover - depends on the installed package
+        raise RuntimeError(
+            "scenes=None asks for the default cohort (needlesim.anatomy.cohort), which is not "
+            f"available: {error}; pass scene paths or Scene objects"
+        ) from error
+    return [Path(p) for p in cohort_scene_paths("train")]
+
+
+def resolve_sources(
+    scenes: None | str | os.PathLike[str] | Scene | Sequence[str | os.PathLike[str] | Scene],
+) -> list[SceneSource]:
+    """Normalise the ``scenes`` argument of the environment into a list of sources.
+
+    ``None`` is the default cohort's train split; a path is a scene file or a directory of
+    ``*.npz`` scene files (sorted by name); a ``Scene`` or a sequence mixes both.
+
+    Raises:
+        ValueError: for an empty cohort or a directory without scene files.
+        FileNotFoundError: for a path that does not exist.
+        TypeError: for an entry that is neither a path nor a Scene.
+    """
+    if scenes is None:
+        items: Sequence[object] = _default_cohort()
+    elif isinstance(scenes, (str, os.PathLike, Scene)):
+        items = [scenes]
+    else:
+        items = list(scenes)
+    sources: list[SceneSource] = []
+    for item in items:
+        if isinstance(item, Scene):
+            sources.append(item)
+        elif isinstance(item, (str, os.PathLike)):
+            path = Path(item).expanduser()
+            if path.is_dir():
+                found = sorted(path.glob("*.npz"))
+                if not found:
+                    raise ValueError(f"scenes directory {path} holds no .npz scene files")
+                sources.extend(found)
+            elif path.is_file():
+                sources.append(path)
+            else:
+                raise FileNotFoundError(f"scene path {path} does not exist")
+        else:
+            raise TypeError(
+                f"scenes entries must be paths or needlesim.scene.Scene objects, got "
+                f"{type(item).__name__}"
+            )
+    if not sources:
+        raise ValueError("scenes is empty: the environment needs at least one scene")
+    return sources
