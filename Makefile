@@ -14,6 +14,7 @@ export PYOPENGL_PLATFORM ?= egl
 .PHONY: venv demo test bench clean-venv
 
 $(VENV)/.installed: pyproject.toml
+	bash scripts/install_system_deps.sh
 	$(PYTHON) -m venv $(VENV)
 	$(PIP) install --upgrade pip
 	$(PIP) install "torch==$(TORCH_VERSION)"

@@ -12,7 +12,10 @@ import numpy as np
 from needlesim.labels import TUMOR, VENTRICLE, VESSEL
 from needlesim.scene import Scene
 
-__all__ = ["box_labels", "sheet_labels", "sphere_labels", "toy_labels", "toy_scene", "tube_labels"]
+__all__ = [
+    "box_labels", "sheet_labels", "sphere_labels", "toy_labels", "toy_scene", "tube_labels",
+    "vessel_tree_labels",
+]
 
 
 def _grid(shape: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -103,3 +106,42 @@ def toy_scene(seed: int = 0, shape: tuple[int, int, int] = (64, 64, 64)) -> Scen
         labels, None, landmarks=landmarks, masks={"brain": brain},
         metadata={"source": "needlesim.synthetic.toy_scene", "seed": seed, "shape": list(shape)},
     )
+
+
+def _paint_tube(volume: np.ndarray, start: np.ndarray, end: np.ndarray, radius: float, label: int) -> None:
+    """Set voxels within ``radius`` of segment start-end to ``label``, working in its bounding box."""
+    low = np.maximum(np.floor(np.minimum(start, end) - radius).astype(int), 0)
+    high = np.minimum(np.ceil(np.maximum(start, end) + radius).astype(int) + 1, volume.shape)
+    if np.any(high <= low):
+        return
+    box = volume[low[0] : high[0], low[1] : high[1], low[2] : high[2]]
+    tube = tube_labels(box.shape, start - low, end - low, radius, label)
+    box[tube > 0] = label
+
+
+def vessel_tree_labels(
+    shape: tuple[int, int, int] = (256, 256, 256), seed: int = 0, generations: int = 6
+) -> np.ndarray:
+    """uint8 volume with a random branching vessel tree (label 2) rising from the base.
+
+    Radii shrink from about 2.5 to 0.5 voxels over ``generations``; a geometric stand-in
+    for benchmarks (the cohort's anatomical vessels come from ``needlesim.anatomy``).
+    """
+    rng = np.random.default_rng(seed)
+    size = np.asarray(shape, dtype=float)
+    volume = np.zeros(shape, dtype=np.uint8)
+    segment_length = 0.18 * size.min()
+    frontier = [(np.array([size[0] * f, size[1] * 0.5, size[2] * 0.1]), np.array([0.0, 0.0, 1.0]))
+                for f in (0.35, 0.65)]
+    for generation in range(generations):
+        radius = 2.5 - 2.0 * generation / max(generations - 1, 1)
+        next_frontier = []
+        for start, direction in frontier:
+            for _ in range(2):
+                heading = direction + rng.normal(0, 0.45, 3)
+                heading /= np.linalg.norm(heading)
+                end = np.clip(start + heading * segment_length * rng.uniform(0.6, 1.0), 1, size - 2)
+                _paint_tube(volume, start, end, radius, VESSEL)
+                next_frontier.append((end, heading))
+        frontier = next_frontier
+    return volume
