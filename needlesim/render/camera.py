@@ -14,7 +14,16 @@ from typing import Any, Sequence
 
 import numpy as np
 
-__all__ = ["CameraView", "VIEWS", "apply_view", "frame_bounds", "orbit_views", "project", "resolve_view"]
+__all__ = [
+    "CameraView",
+    "VIEWS",
+    "apply_view",
+    "fit_distance",
+    "orbit_views",
+    "project",
+    "resolve_view",
+    "view_axes",
+]
 
 
 @dataclass(frozen=True)
@@ -79,20 +88,40 @@ def orbit_views(n: int, start: str | CameraView = "orbit", elevation: float | No
     ]
 
 
-def frame_bounds(bounds: np.ndarray, fovy_deg: float, aspect: float, margin: float = 1.05) -> tuple[np.ndarray, float]:
-    """Look-at point and camera distance (mm) that keep the box ``bounds`` (2, 3) in view.
+def view_axes(azimuth: float, elevation: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """MuJoCo free-camera (forward, up, right) unit vectors for angles in degrees."""
+    az, el = math.radians(azimuth), math.radians(elevation)
+    ca, sa, ce, se = math.cos(az), math.sin(az), math.cos(el), math.sin(el)
+    forward = np.array([ce * ca, ce * sa, se])
+    up = np.array([-se * ca, -se * sa, ce])
+    return forward, up, np.cross(forward, up)
 
-    Frames the box's bounding sphere in the narrower of the vertical and horizontal
-    fields of view, so every azimuth of an orbit fits.
+
+def fit_distance(
+    bounds: np.ndarray, views: Sequence[CameraView], fovy_deg: float, aspect: float, margin: float = 1.04
+) -> float:
+    """Camera distance (mm) from the box centre that keeps ``bounds`` (2, 3) whole in every view.
+
+    Exact for the box's corners under the perspective projection; an orbit passes all
+    its views so its distance stays fixed.
     """
     bounds = np.asarray(bounds, dtype=np.float64)
     if bounds.shape != (2, 3) or not np.all(np.isfinite(bounds)):
         raise ValueError(f"bounds must be a finite (2, 3) array, got shape {bounds.shape}")
     center = bounds.mean(axis=0)
-    radius = max(0.5 * float(np.linalg.norm(bounds[1] - bounds[0])), 1.0)
-    half_v = math.radians(fovy_deg) / 2.0
-    half_h = math.atan(math.tan(half_v) * aspect)
-    return center, margin * radius / math.sin(min(half_v, half_h))
+    corners = np.array([[x, y, z] for x in bounds[:, 0] for y in bounds[:, 1] for z in bounds[:, 2]]) - center
+    tan_v = math.tan(math.radians(fovy_deg) / 2.0)
+    tan_h = tan_v * aspect
+    needed = 1.0
+    for view in views:
+        forward, up, right = view_axes(view.azimuth, view.elevation)
+        depth = corners @ forward
+        needed = max(
+            needed,
+            float(np.max(np.abs(corners @ right) / tan_h - depth)),
+            float(np.max(np.abs(corners @ up) / tan_v - depth)),
+        )
+    return margin * needed
 
 
 def project(points: np.ndarray, gl_camera: Any, width: int, height: int) -> np.ndarray:
@@ -121,7 +150,8 @@ def project(points: np.ndarray, gl_camera: Any, width: int, height: int) -> np.n
 
 
 def apply_view(mj_camera: Any, view: CameraView, center: Sequence[float], distance: float) -> None:
-    """Set a ``mujoco.MjvCamera`` (free) to ``view``, framed by ``center`` and ``distance`` mm."""
+    """Set a ``mujoco.MjvCamera`` (free) to ``view``; ``center`` and ``distance`` (mm) apply
+    where the view sets no ``lookat`` / ``distance`` of its own (``zoom`` divides the distance)."""
     mj_camera.lookat[:] = np.asarray(view.lookat if view.lookat is not None else center, dtype=np.float64)
     mj_camera.distance = float(view.distance if view.distance is not None else distance / view.zoom)
     mj_camera.azimuth = float(view.azimuth)

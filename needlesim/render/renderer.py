@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Sequence
 
 import numpy as np
 
-from .camera import CameraView, apply_view, frame_bounds, project, resolve_view
+from .camera import CameraView, apply_view, fit_distance, orbit_views, project, resolve_view
 from .gl import context_error, import_mujoco
 from .markers import add_arrow, add_capsule_chain, add_sphere, as_path
 from .meshes import VisualMesh, scene_meshes
@@ -54,6 +54,8 @@ class Renderer:
         max_triangles: triangle budget of the static meshes.
         style: colours and sizes (``RenderStyle``).
         target: target centre (3,) mm; defaults to ``scene.landmarks["target"]``.
+        frame_points: extra (N, 3) mm points every view keeps in frame (e.g. a plan's
+            poses that start outside the brain); views frame all drawn meshes anyway.
     """
 
     def __init__(
@@ -66,6 +68,7 @@ class Renderer:
         *,
         style: RenderStyle | None = None,
         target: Sequence[float] | None = None,
+        frame_points: np.ndarray | None = None,
     ) -> None:
         self.scene = scene
         self.width = _check_size(width, "width")
@@ -78,13 +81,14 @@ class Renderer:
         if target is None:
             target = (getattr(scene, "landmarks", None) or {}).get("target")
         self.target = None if target is None else as_path(np.reshape(target, (1, 3)), "target")[0]
+        self.frame_points = None if frame_points is None else as_path(frame_points, "frame_points")
         self._meshes: list[VisualMesh] | None = None
         self._model: Any = None
         self._data: Any = None
         self._gl: Any = None
         self._mj_camera: Any = None
-        self._center = np.zeros(3)
-        self._distance = 1.0
+        self._bounds: np.ndarray | None = None
+        self._fovy = 45.0
         self._last_camera: Any = None
 
     # -- lazy set-up -----------------------------------------------------------------
@@ -106,6 +110,8 @@ class Renderer:
         if self.target is not None:
             r = self.style.target_radius
             boxes.append(np.stack([self.target - r, self.target + r]))
+        if self.frame_points is not None and len(self.frame_points):
+            boxes.append(np.stack([self.frame_points.min(axis=0), self.frame_points.max(axis=0)]))
         if not boxes:
             return np.asarray(self.scene.bounds, dtype=np.float64)
         stacked = np.concatenate(boxes)
@@ -127,7 +133,7 @@ class Renderer:
             raise context_error(error) from error
         gl.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = int(self.style.shadows)
         gl.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 1
-        self._center, self._distance = frame_bounds(bounds, float(model.vis.global_.fovy), self.width / self.height)
+        self._bounds, self._fovy = bounds, float(model.vis.global_.fovy)
         self._mj_camera = mujoco.MjvCamera()
         self._mj_camera.type = mujoco.mjtCamera.mjCAMERA_FREE
         self._model, self._data, self._gl = model, data, gl
@@ -149,7 +155,8 @@ class Renderer:
         """One frame (H, W, 3) uint8 with several needle paths, each in its own colour."""
         self._ensure()
         view = self.camera if camera is None else resolve_view(camera)
-        apply_view(self._mj_camera, view, self._center, self._distance)
+        distance = view.distance if view.distance is not None else self.fit_distance([view])
+        apply_view(self._mj_camera, view, self._bounds.mean(axis=0), distance)
         self._gl.update_scene(self._data, self._mj_camera)
         mv_scene = self._gl.scene
         style = self.style
@@ -167,6 +174,24 @@ class Renderer:
         frame = self._gl.render()
         self._last_camera = _copy_gl_camera(mv_scene.camera[0])
         return frame
+
+    def fit_distance(self, views: Sequence[CameraView]) -> float:
+        """Camera distance (mm) that shows the whole scene in each of ``views`` (before zoom)."""
+        if self._bounds is None:
+            self._ensure()
+        return fit_distance(self._bounds, views, self._fovy, self.width / self.height)
+
+    def orbit_views(self, n: int, start: str | CameraView | None = None) -> list[CameraView]:
+        """``n`` views turning 360 deg about the superior axis at one fixed distance.
+
+        Starts at ``start`` (default: the renderer's camera; the superior view orbits at
+        -20 deg elevation).
+        """
+        views = orbit_views(n, self.camera if start is None else start)
+        if not views:
+            return views
+        distance = self.fit_distance(views) / views[0].zoom
+        return [replace(view, distance=view.distance or distance) for view in views]
 
     def project(self, points: np.ndarray) -> np.ndarray:
         """Pixel (column, row) (N, 2) of scene points (N, 3) mm in the last rendered frame."""

@@ -65,7 +65,7 @@ class RenderStyle:
     target_radius: float = 5.0
     show_brain: bool = True
     brain_downsample: int = 2
-    points_per_step: int = 16
+    points_per_step: int = 4
     shadows: bool = False
     multisamples: int = 0
     background_top: tuple[float, float, float] = (0.10, 0.11, 0.14)

@@ -1,0 +1,34 @@
+"""Write an output file through a temporary sibling and a rename (never half-written)."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+from typing import Iterator
+
+__all__ = ["atomic_output"]
+
+
+@contextlib.contextmanager
+def atomic_output(out_path: str | os.PathLike[str]) -> Iterator[Path]:
+    """Yield a temporary path beside ``out_path`` (same suffix); rename it onto ``out_path`` on success.
+
+    The parent folder is created. On any error the temporary file is removed and
+    ``out_path`` is left as it was.
+    """
+    out_path = Path(out_path)
+    if out_path.exists() and out_path.is_dir():
+        raise IsADirectoryError(f"output path {out_path} is a directory, expected a file name")
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{out_path.stem}.", suffix=f".tmp{out_path.suffix}", dir=out_path.parent)
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        yield tmp_path
+        if not tmp_path.is_file() or tmp_path.stat().st_size == 0:
+            raise RuntimeError(f"writing {out_path} produced no data")
+        os.replace(tmp_path, out_path)
+    finally:
+        tmp_path.unlink(missing_ok=True)
