@@ -112,7 +112,7 @@ def check_step(
     """
     _validate(pose, roll, length, kappa, radius)
     names = scene.obstacles
-    start_label = int(scene.label_at(pose.position)[0])
+    start_label = scene.label_at_point(pose.position)
     for name in names:
         if start_label == LABEL_IDS[name]:
             return StepCollision(True, name, 0.0)

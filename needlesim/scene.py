@@ -117,6 +117,7 @@ class Scene:
         self.labels.setflags(write=False)
         self.affine = affine
         self.inverse_affine = np.linalg.inv(affine)
+        self._inverse_rows = tuple(tuple(row) for row in self.inverse_affine[:3].tolist())
         self.landmarks = {name: np.asarray(value, dtype=np.float64) for name, value in landmarks.items()}
         self.masks = dict(masks)
         self.metadata = dict(metadata)
@@ -223,6 +224,18 @@ class Scene:
         ijk = self.world_to_voxel(np.atleast_2d(points))
         upper = np.asarray(self.shape) - 0.5
         return np.all((ijk >= -0.5) & (ijk <= upper), axis=-1)
+
+    def label_at_point(self, point: np.ndarray) -> int:
+        """Label of the nearest voxel to one (3,) point (0 outside the volume); the fast
+        scalar form of :meth:`label_at` for per-step loops."""
+        x, y, z = point.tolist() if isinstance(point, np.ndarray) else point
+        index = []
+        for row, size in zip(self._inverse_rows, self.labels.shape):
+            value = round(row[0] * x + row[1] * y + row[2] * z + row[3])
+            if value < 0 or value >= size:
+                return 0
+            index.append(value)
+        return int(self.labels[index[0], index[1], index[2]])
 
     def label_at(self, points: np.ndarray) -> np.ndarray:
         """(N,) uint8 label of the nearest voxel to each point (N, 3); 0 outside the volume."""

@@ -139,3 +139,12 @@ def test_scene_pickles_without_fcl_caches():
     clone = pickle.loads(pickle.dumps(scene))
     result = distance.clearance(clone, [[10.0, 10.0, 10.0]])
     assert np.isfinite(result.distance[0])
+
+
+def test_scalar_label_lookup_agrees_with_batched():
+    affine = np.array([[0, 1.0, 0, 10], [2.0, 0, 0, -5], [0, 0, 1.5, 3], [0, 0, 0, 1]])
+    scene = Scene.from_labels(toy_scene().labels[:40, :50, :30].copy(), affine)
+    points = np.random.default_rng(0).uniform(-20, 120, size=(2000, 3))
+    batched = scene.label_at(points)
+    assert batched.any()
+    assert [scene.label_at_point(p) for p in points] == batched.tolist()
