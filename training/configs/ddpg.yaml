@@ -1,0 +1,37 @@
+# Deep Deterministic Policy Gradient, FNPG-NH section III-B1 (RL-Zoo style).
+#
+# Paper: "actor and critic both have two fully connected layers of size [400,300] ... ReLU first
+# layer ... final layer Tanh for the actor and linear for the critic ... replay buffer 10^6,
+# learning rate 10^-3 for both networks, mini-batch 100, gamma 0.99, tau 0.005 ...
+# Ornstein-Uhlenbeck ('Ouzou') noise; target networks cloned from actor and critic."
+#
+# How SB3 expresses it (exact): ReLU on both hidden layers, the actor's output goes through tanh
+# (squash_output), the critic's output is linear, target networks are copies initialised with the
+# same weights, one learning rate for both optimisers. The paper gives no OU parameters: we use
+# SB3's OrnsteinUhlenbeckActionNoise (theta 0.15, dt 0.01) with sigma = noise_std in the
+# normalised [-1, 1] action space.
+needlesim/NeedleSteering-v0:
+  # --- paper hyperparameters (asserted by tests/test_training_config.py) ---
+  policy: MlpPolicy
+  learning_rate: 1.0e-3
+  buffer_size: 1000000
+  batch_size: 100
+  gamma: 0.99
+  tau: 0.005
+  noise_type: ornstein-uhlenbeck
+  noise_std: 0.1
+  noise_kwargs:
+    theta: 0.15
+    dt: 0.01
+  policy_kwargs:
+    net_arch: [400, 300]
+    activation_fn: relu
+  # --- run settings (not in the paper) ---
+  n_timesteps: 40000
+  n_envs: 4
+  observation: goal
+  her: false
+  her_kwargs:
+    n_sampled_goal: 4
+    goal_selection_strategy: future
+  env_kwargs: {}

@@ -1,0 +1,30 @@
+# Soft Actor-Critic, FNPG-NH section III-B1 (RL-Zoo style: one mapping per environment id).
+#
+# Paper: "Two fully connected layers of size [256,256] ... ReLU for the first layer ...
+# final layer activations are Tanh and linear for the actor and the critic ... replay buffer
+# 10^6, mini-batch 256, learning rate 3e-4, gamma 0.99, tau 0.005."
+#
+# How SB3 expresses it (exact): `activation_fn` is applied to every hidden layer (ReLU); the SAC
+# actor's Gaussian is squashed by tanh (the paper's "Tanh" final layer) and both critics end in a
+# linear layer. Values the paper does not state keep the SB3 defaults (learning_starts 100,
+# train_freq 1, gradient_steps 1, ent_coef "auto").
+needlesim/NeedleSteering-v0:
+  # --- paper hyperparameters (asserted by tests/test_training_config.py) ---
+  policy: MlpPolicy
+  learning_rate: 3.0e-4
+  buffer_size: 1000000
+  batch_size: 256
+  gamma: 0.99
+  tau: 0.005
+  policy_kwargs:
+    net_arch: [256, 256]
+    activation_fn: relu
+  # --- run settings (not in the paper; chosen so the default run takes ~10 min on 2 cores) ---
+  n_timesteps: 40000
+  n_envs: 4
+  observation: goal
+  her: false
+  her_kwargs:
+    n_sampled_goal: 4
+    goal_selection_strategy: future
+  env_kwargs: {}

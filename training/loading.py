@@ -1,0 +1,111 @@
+"""Load a saved SB3 model and check that it fits an environment.
+
+Security: an SB3 ``.zip`` holds cloudpickled Python objects (learning-rate schedules, policy
+class references). Loading one can execute arbitrary code: load only models you trust (the ones
+shipped in ``models/`` or trained yourself).
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import yaml
+from stable_baselines3.common.base_class import BaseAlgorithm
+
+from training.config import ALGORITHMS
+
+
+class SpaceMismatchError(ValueError):
+    """A model's observation or action space differs from the environment's."""
+
+
+def space_differences(expected: gym.Space, actual: gym.Space, name: str) -> list[str]:
+    """Human-readable differences between the model's space (``expected``) and the env's (``actual``)."""
+    if type(expected) is not type(actual):
+        return [f"{name}: model expects {expected}, environment gives {actual}"]
+    if isinstance(expected, gym.spaces.Dict):
+        diffs = []
+        missing = sorted(set(expected.spaces) - set(actual.spaces))
+        extra = sorted(set(actual.spaces) - set(expected.spaces))
+        if missing:
+            diffs.append(f"{name}: keys {missing} expected by the model are missing in the environment")
+        if extra:
+            diffs.append(f"{name}: environment has keys {extra} the model does not know")
+        for key in sorted(set(expected.spaces) & set(actual.spaces)):
+            diffs += space_differences(expected.spaces[key], actual.spaces[key], f"{name}[{key!r}]")
+        return diffs
+    if isinstance(expected, gym.spaces.Box):
+        if expected.shape != actual.shape:
+            return [f"{name}: model expects shape {expected.shape}, environment gives {actual.shape}"]
+        diffs = []
+        if expected.dtype != actual.dtype:
+            diffs.append(f"{name}: model expects dtype {expected.dtype}, environment gives {actual.dtype}")
+        for bound in ("low", "high"):
+            a, b = getattr(expected, bound), getattr(actual, bound)
+            if not np.array_equal(a, b):
+                idx = np.flatnonzero(~np.isclose(a, b, equal_nan=True) | (np.isinf(a) != np.isinf(b)))
+                shown = ", ".join(f"[{i}] {a.flat[i]:g} vs {b.flat[i]:g}" for i in idx[:5])
+                diffs.append(f"{name}: {bound} bounds differ at {len(idx)} entries (model vs env: {shown})")
+        return diffs
+    return [] if expected == actual else [f"{name}: model expects {expected}, environment gives {actual}"]
+
+
+def check_spaces(model: BaseAlgorithm, env: gym.Env | Any, source: str = "model") -> None:
+    """Raise :class:`SpaceMismatchError` listing every difference between ``model`` and ``env`` spaces."""
+    diffs = space_differences(model.observation_space, env.observation_space, "observation space")
+    diffs += space_differences(model.action_space, env.action_space, "action space")
+    if diffs:
+        raise SpaceMismatchError(
+            f"{source} does not fit this environment:\n  - " + "\n  - ".join(diffs)
+            + "\n(was it trained with another --observation mode, or with/without --her?)"
+        )
+
+
+def algo_of(path: str | Path) -> str:
+    """The algorithm of a saved model: from ``config.yaml`` beside it, else from the zip's metadata."""
+    path = Path(path)
+    for cfg in (path.parent / "config.yaml", path.parent.parent / "config.yaml"):
+        if cfg.is_file():
+            data = yaml.safe_load(cfg.read_text()) or {}
+            if data.get("algo") in ALGORITHMS:
+                return data["algo"]
+    try:
+        with zipfile.ZipFile(path) as zf:
+            data = json.loads(zf.read("data"))
+    except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
+        raise ValueError(f"model {str(path)!r} is not a stable-baselines3 model file: {exc}") from exc
+    module = str(data.get("policy_class", {}).get("__module__", ""))
+    for key, algo in (("sac", "sac"), ("td3", "ddpg"), ("ddpg", "ddpg"), ("ppo", "ppo"), ("training.policies", "ppo")):
+        if key in module:
+            return algo
+    raise ValueError(f"model {str(path)!r}: cannot tell its algorithm (policy module {module!r}); pass algo=")
+
+
+# Replaces pickled training-only objects, so a model saved with another Python still loads for inference.
+INFERENCE_OBJECTS = {"learning_rate": 0.0, "lr_schedule": lambda _: 0.0, "clip_range": lambda _: 0.0}
+
+
+def load_model(path: str | Path, env: gym.Env | Any | None = None, algo: str | None = None,
+               device: str = "auto", for_training: bool = False) -> BaseAlgorithm:
+    """Load an SB3 model (trusted files only: they can carry pickled code), checking its spaces.
+
+    With ``env`` the observation and action spaces are compared first and every difference is
+    reported in one :class:`SpaceMismatchError`. ``for_training`` keeps the saved schedules (needed
+    to continue training); otherwise they are replaced so that only inference state is unpickled.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"model file {str(path)!r} does not exist")
+    algo = algo or algo_of(path)
+    if algo not in ALGORITHMS:
+        raise ValueError(f"algo: unknown algorithm {algo!r}; choose one of {sorted(ALGORITHMS)}")
+    custom = None if for_training else INFERENCE_OBJECTS
+    model = ALGORITHMS[algo].load(path, device=device, custom_objects=custom)
+    if env is not None:
+        check_spaces(model, env, f"model {path}")
+    return model
