@@ -143,7 +143,7 @@ def test_scene_pickles_without_fcl_caches():
 
 def test_scalar_label_lookup_agrees_with_batched():
     affine = np.array([[0, 1.0, 0, 10], [2.0, 0, 0, -5], [0, 0, 1.5, 3], [0, 0, 0, 1]])
-    scene = Scene.from_labels(toy_scene().labels[:40, :50, :30].copy(), affine)
+    scene = Scene.from_labels(toy_scene().labels[10:50, 5:55, 20:50].copy(), affine)
     points = np.random.default_rng(0).uniform(-20, 120, size=(2000, 3))
     batched = scene.label_at(points)
     assert batched.any()
