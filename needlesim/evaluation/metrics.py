@@ -13,7 +13,7 @@ Paper definitions:
 Extras: success (valid, i.e. re-checked without contact, and ending inside the target
 sphere), final distance to the target, minimum clearance per obstacle structure, the number
 of bevel flips (successive bevel angles differing by more than 90 degrees, wrapped to
-[-180, 180)), and the length of the shortest curvature-bounded path from the start pose to the
+[-180, 180)), the total roll (the same sum over wrapped changes), and the length of the shortest curvature-bounded path from the start pose to the
 target, which says whether the target was reachable at all within the maximum insertion depth.
 """
 
@@ -67,6 +67,18 @@ def total_rotation_deg(actions: np.ndarray) -> float:
     if actions.size < 2:
         return 0.0
     return float(np.degrees(np.abs(np.diff(actions)).sum()))
+
+
+def total_roll_deg(actions: np.ndarray) -> float:
+    """Sum of the smallest rotations between successive bevel angles (rad), degrees.
+
+    Differs from :func:`total_rotation_deg` only where a change crosses the +-180 deg seam of
+    the recorded angles (e.g. 170 -> -170 deg: 20 deg here, 340 deg by the paper's formula).
+    """
+    actions = np.asarray(actions, dtype=np.float64).reshape(-1)
+    if actions.size < 2:
+        return 0.0
+    return float(np.degrees(np.abs(wrap_angle(np.diff(actions))).sum()))
 
 
 def wrap_angle(angle: np.ndarray) -> np.ndarray:
@@ -191,6 +203,7 @@ def plan_metrics(scene: object, plan: Plan, *, valid: bool, config: MetricsConfi
         "path_length_mm": path_length(plan),
         "computation_time_s": float(plan.computation_time),
         "total_rotation_deg": total_rotation_deg(plan.actions),
+        "total_roll_deg": total_roll_deg(plan.actions),
         "length_inside_tumor_mm": length_with_label(scene, points, TUMOR),
         "final_distance_to_target_mm": distance,
         "bevel_flips": bevel_flips(plan.actions, config.flip_threshold_deg),

@@ -126,7 +126,6 @@ def compare_metric(data: pd.DataFrame, metric: str, config: StatsConfig = StatsC
     statistic infinite (variances are then taken as unequal) and is left out of Welch's
     ANOVA, whose weights it would make undefined; Games-Howell still compares it.
     """
-    import pingouin as pg
     from scipy import stats
 
     frame, notes = _finite_groups(data, metric, config)
@@ -158,23 +157,11 @@ def compare_metric(data: pd.DataFrame, metric: str, config: StatsConfig = StatsC
     except ValueError:  # all values identical across groups
         kruskal_stat, kruskal_p = nan, nan
 
-    if equal:
-        omnibus, posthoc = ONE_WAY_ANOVA, TUKEY_HSD
-        aov = pg.anova(data=frame, dv=metric, between=config.group)
-        pairwise = pg.pairwise_tukey(data=frame, dv=metric, between=config.group)
-    else:
-        omnibus, posthoc = WELCH_ANOVA, GAMES_HOWELL
-        welch_frame = frame[~frame[config.group].isin(constant)]
-        if constant:
-            notes.append(f"Welch ANOVA without the constant group(s) {', '.join(constant)}")
-        if welch_frame[config.group].nunique() >= 2:
-            aov = pg.welch_anova(data=welch_frame, dv=metric, between=config.group)
-        else:
-            aov = None
-            notes.append("fewer than two non-constant groups: no Welch ANOVA")
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # two constant groups -> se 0 -> NaN row
-            pairwise = pg.pairwise_gameshowell(data=frame, dv=metric, between=config.group)
+    with warnings.catch_warnings():
+        # pingouin 0.7 calls DataFrame.dropna(inplace=True), deprecated by pandas 3
+        warnings.filterwarnings("ignore", message="The inplace keyword")
+        warnings.simplefilter("ignore", RuntimeWarning)  # two constant groups -> se 0 -> NaN row
+        aov, omnibus, posthoc, pairwise = _parametric(frame, metric, config.group, equal, constant, notes)
     if aov is not None:
         row = aov.iloc[0]
         f_stat, df1, df2, p = float(row["F"]), float(row["ddof1"]), float(row["ddof2"]), float(row["p_unc"])
@@ -185,6 +172,25 @@ def compare_metric(data: pd.DataFrame, metric: str, config: StatsConfig = StatsC
         equal_variances=equal, omnibus=omnibus, omnibus_statistic=f_stat, omnibus_df1=df1, omnibus_df2=df2,
         omnibus_p=p, kruskal_statistic=kruskal_stat, kruskal_p=kruskal_p, posthoc=posthoc,
         pairwise=_normalise_pairwise(pairwise, metric, posthoc, config.alpha), note="; ".join(notes))
+
+
+def _parametric(frame: pd.DataFrame, metric: str, group: str, equal: bool, constant: list[str],
+                notes: list[str]) -> tuple[pd.DataFrame | None, str, str, pd.DataFrame]:
+    """(omnibus table or None, omnibus name, post hoc name, post hoc table) for the variance verdict."""
+    import pingouin as pg
+
+    if equal:
+        return (pg.anova(data=frame, dv=metric, between=group), ONE_WAY_ANOVA, TUKEY_HSD,
+                pg.pairwise_tukey(data=frame, dv=metric, between=group))
+    welch_frame = frame[~frame[group].isin(constant)]
+    if constant:
+        notes.append(f"Welch ANOVA without the constant group(s) {', '.join(constant)}")
+    aov = None
+    if welch_frame[group].nunique() >= 2:
+        aov = pg.welch_anova(data=welch_frame, dv=metric, between=group)
+    else:
+        notes.append("fewer than two non-constant groups: no Welch ANOVA")
+    return aov, WELCH_ANOVA, GAMES_HOWELL, pg.pairwise_gameshowell(data=frame, dv=metric, between=group)
 
 
 def compare_metrics(data: pd.DataFrame, metrics: list[str] | tuple[str, ...],

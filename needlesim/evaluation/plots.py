@@ -1,0 +1,55 @@
+"""Box plots like the paper's Fig. 5: one panel per metric, one box per planner."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from needlesim.evaluation.specs import MetricSpec
+
+
+def box_plots(data: pd.DataFrame, metrics: Sequence[MetricSpec], path: str | Path, *, group: str = "planner",
+              order: Sequence[str] | None = None, title: str | None = None) -> Path:
+    """Draw one box plot per metric (whiskers at 1.5 IQR, outliers shown) and save a PNG.
+
+    The figure is written to a temporary name and renamed, so ``path`` is never half-written.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not metrics:
+        raise ValueError("box_plots needs at least one metric")
+    path = Path(path)
+    names = list(order) if order is not None else sorted(data[group].astype(str).unique())
+    figure, axes = plt.subplots(1, len(metrics), figsize=(3.2 * len(metrics), 3.6), squeeze=False)
+    for axis, spec in zip(axes[0], metrics):
+        values = pd.to_numeric(data[spec.key], errors="coerce").astype(float) if spec.key in data else None
+        samples = []
+        for name in names:
+            v = np.array([]) if values is None else values[data[group].astype(str) == name].to_numpy()
+            samples.append(v[np.isfinite(v)])
+        positions = [i for i, s in enumerate(samples) if len(s)]
+        if positions:
+            axis.boxplot([samples[i] for i in positions], positions=[p + 1 for p in positions], widths=0.6,
+                         flierprops={"markersize": 3})
+        axis.set_xticks(range(1, len(names) + 1), [n.upper() for n in names], rotation=30)
+        axis.set_xlim(0.4, len(names) + 0.6)
+        axis.set_title(spec.label, fontsize=9)
+        axis.grid(axis="y", alpha=0.3)
+    if title:
+        figure.suptitle(title, fontsize=10)
+    figure.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    try:
+        figure.savefig(temporary, dpi=120)
+        temporary.replace(path)
+    finally:
+        plt.close(figure)
+        temporary.unlink(missing_ok=True)
+    return path

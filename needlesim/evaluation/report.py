@@ -1,0 +1,224 @@
+"""Everything written from ``plans.csv``: tables, statistics, box plots and ``report.md``.
+
+``write_outputs`` can be re-run on a finished (or partial) results folder at any time; every
+file is written atomically.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from needlesim.evaluation.paper import PAPER_NAMES, PAPER_TESTS, paper_table
+from needlesim.evaluation.plots import box_plots
+from needlesim.evaluation.specs import METRICS, PAPER_METRICS, MetricSpec
+from needlesim.evaluation.statistics import (
+    StatsConfig, compare_metrics, comparison_frames, success_cochran, success_rates,
+)
+from needlesim.evaluation.tables import QUANTILE_COLUMNS, markdown_table, metric_markdown, quantile_table
+from needlesim.plan import atomic_write_text
+
+POPULATIONS = ("success", "valid", "all")
+
+
+@dataclass(frozen=True)
+class ReportConfig:
+    """What the report covers.
+
+    Attributes:
+        population: rows the metric tables and tests use: ``"success"`` (plans that reached
+            the target without contact, default), ``"valid"`` (rows that were planned and
+            validated, successful or not, i.e. no error) or ``"all"``.
+        alpha: significance level (paper: 0.05).
+        planner_order: row order of the tables (others follow alphabetically).
+        provenance: lines about the run (command, seed, machine) printed at the top.
+    """
+
+    population: str = "success"
+    alpha: float = 0.05
+    planner_order: tuple[str, ...] = ("rrt", "ddpg", "sac", "ppo")
+    provenance: tuple[str, ...] = field(default_factory=tuple)
+
+    def __post_init__(self) -> None:
+        if self.population not in POPULATIONS:
+            raise ValueError(f"population must be one of {', '.join(POPULATIONS)}, got {self.population!r}")
+
+
+def select_population(plans: pd.DataFrame, population: str) -> pd.DataFrame:
+    """The rows of ``plans`` that the metric tables and tests use (see :class:`ReportConfig`)."""
+    if population == "success":
+        return plans[plans["success"].astype(bool)]
+    if population == "valid":
+        return plans[plans["status"] != "error"]
+    if population == "all":
+        return plans
+    raise ValueError(f"population must be one of {', '.join(POPULATIONS)}, got {population!r}")
+
+
+def planner_order(plans: pd.DataFrame, preferred: Sequence[str]) -> list[str]:
+    """Planners of ``plans``: those in ``preferred`` first, in that order, then the rest sorted."""
+    present = set(plans["planner"].astype(str))
+    return [p for p in preferred if p in present] + sorted(present - set(preferred))
+
+
+def _comparison_table(ours: pd.DataFrame, metric: str, order: Sequence[str]) -> pd.DataFrame:
+    """needlesim's rows and the paper's rows of one metric, interleaved per planner."""
+    paper = paper_table(metric)
+    rows, index = [], []
+    names = list(order) + [n.lower() for n in (paper.index if paper is not None else []) if n.lower() not in order]
+    for name in names:
+        if name in ours.index:
+            rows.append({"source": "needlesim", **ours.loc[name, list(QUANTILE_COLUMNS)].to_dict(),
+                         "n": int(ours.loc[name, "n"])})
+            index.append(name)
+        label = PAPER_NAMES.get(name)
+        if paper is not None and label in paper.index:
+            rows.append({"source": "paper", **paper.loc[label].to_dict(), "n": 680})
+            index.append(label)
+    return pd.DataFrame(rows, index=pd.Index(index, name="planner"))
+
+
+def _status_table(plans: pd.DataFrame, order: Sequence[str]) -> pd.DataFrame:
+    table = pd.crosstab(plans["planner"].astype(str), plans["status"].astype(str))
+    return table.reindex([p for p in order if p in table.index])
+
+
+def _success_table(plans: pd.DataFrame, order: Sequence[str]) -> pd.DataFrame:
+    rates = success_rates(plans).set_index("planner")
+    reach = plans.groupby("planner")["reachable"].apply(lambda s: float(pd.to_numeric(s, errors="coerce").mean()))
+    rates["reachable_share"] = reach
+    return rates.reindex([p for p in order if p in rates.index])
+
+
+def _format_p(p: float) -> str:
+    if p is None or not math.isfinite(p):
+        return "–"
+    return "< 1e-4" if p < 1e-4 else f"{p:.4f}"
+
+
+def _statistics_markdown(summary: pd.DataFrame, pairwise: pd.DataFrame) -> str:
+    lines = ["| metric | n | Bartlett T | Bartlett p | equal var. | test | F | df | p | Kruskal H | Kruskal p "
+             "| post hoc | note |", "|" + "---|" * 13]
+    for r in summary.itertuples(index=False):
+        df = "–" if not math.isfinite(r.omnibus_df1) else f"{r.omnibus_df1:.0f}, {r.omnibus_df2:.1f}"
+        stat = "–" if not math.isfinite(r.omnibus_F) else f"{r.omnibus_F:.3f}"
+        bart = "–" if not math.isfinite(r.bartlett_statistic) else f"{r.bartlett_statistic:.3f}"
+        kh = "–" if not math.isfinite(r.kruskal_H) else f"{r.kruskal_H:.3f}"
+        lines.append(f"| {r.metric} | {r.n} | {bart} | {_format_p(r.bartlett_p)} | "
+                     f"{'yes' if r.equal_variances else 'no'} | {r.omnibus or '–'} | {stat} | {df} | "
+                     f"{_format_p(r.omnibus_p)} | {kh} | {_format_p(r.kruskal_p)} | {r.posthoc or '–'} | "
+                     f"{r.note} |")
+    text = "\n".join(lines) + "\n"
+    if len(pairwise):
+        text += "\n**Pairwise post hoc comparisons**\n\n| metric | test | A | B | mean A | mean B | diff | p | " \
+                "significant |\n|" + "---|" * 9 + "\n"
+        for r in pairwise.itertuples(index=False):
+            text += (f"| {r.metric} | {r.posthoc} | {r.A} | {r.B} | {r.mean_A:.4g} | {r.mean_B:.4g} | "
+                     f"{r.diff:.4g} | {_format_p(r.p)} | {'yes' if r.significant else 'no'} |\n")
+    return text
+
+
+def write_outputs(plans: pd.DataFrame, out_dir: str | Path, config: ReportConfig = ReportConfig()) -> dict[str, Path]:
+    """Write tables (Markdown + CSV), statistics, box plots and ``report.md`` into ``out_dir``.
+
+    Returns the written paths by name. Raises ``ValueError`` if ``plans`` has no rows.
+    """
+    if plans is None or len(plans) == 0:
+        raise ValueError("no plans to report on: plans.csv is empty")
+    out_dir = Path(out_dir)
+    order = planner_order(plans, config.planner_order)
+    rows = select_population(plans, config.population)
+    written: dict[str, Path] = {}
+
+    def put(name: str, relative: str, text: str) -> None:
+        written[name] = atomic_write_text(out_dir / relative, text)
+
+    tables_md = [f"# Metric tables ({config.population} plans)\n"]
+    for spec in METRICS:
+        table = quantile_table(rows, spec.key, order=order)
+        put(f"table_{spec.key}_csv", f"tables/{spec.key}.csv", table.to_csv(float_format="%.6g"))
+        markdown = metric_markdown(table, spec)
+        put(f"table_{spec.key}_md", f"tables/{spec.key}.md", markdown)
+        tables_md.append(markdown)
+    put("tables_md", "tables.md", "\n".join(tables_md))
+
+    stats_config = StatsConfig(alpha=config.alpha)
+    comparisons = compare_metrics(rows, [m.key for m in METRICS], stats_config)
+    summary, pairwise = comparison_frames(comparisons)
+    put("statistics_csv", "statistics.csv", summary.to_csv(index=False, float_format="%.6g"))
+    put("pairwise_csv", "pairwise.csv", pairwise.to_csv(index=False, float_format="%.6g"))
+    put("statistics_md", "statistics.md", f"# Statistics ({config.population} plans, alpha {config.alpha})\n\n"
+        + _statistics_markdown(summary, pairwise))
+
+    success = _success_table(plans, order)
+    cochran = success_cochran(plans)
+    put("success_csv", "success.csv", success.to_csv(float_format="%.6g"))
+    (out_dir / "figures").mkdir(parents=True, exist_ok=True)
+    written["fig5"] = box_plots(rows, PAPER_METRICS, out_dir / "figures" / "fig5_boxplots.png", order=order,
+                                title=f"needlesim, {config.population} plans (cf. paper Fig. 5)")
+    extras = [m for m in METRICS if m.paper_table is None]
+    written["extras_fig"] = box_plots(rows, extras, out_dir / "figures" / "extra_boxplots.png", order=order,
+                                      title=f"needlesim extras, {config.population} plans")
+    put("report_md", "report.md", _report_text(plans, rows, order, success, cochran, summary, comparisons, config))
+    return written
+
+
+def _report_text(plans: pd.DataFrame, rows: pd.DataFrame, order: Sequence[str], success: pd.DataFrame,
+                 cochran: dict[str, Any], summary: pd.DataFrame, comparisons: list, config: ReportConfig) -> str:
+    scenes = plans["scene_id"].nunique()
+    starts = plans.groupby("scene_id")["start_index"].nunique().max()
+    out = ["# needlesim benchmark report", ""]
+    out += [f"- {line}" for line in config.provenance]
+    out += [f"- problems: {scenes} scene(s) x {starts} start(s); planners: {', '.join(order)}; "
+            f"{len(plans)} plan rows",
+            f"- metric tables and tests use the **{config.population}** plans ({len(rows)} rows); success rates "
+            "use every row",
+            "- paper: 68 test volumes x 10 starts = 680 trajectories per planner "
+            "(FNPG-NH, section IV, Tables I-V)", ""]
+    out += ["## Success", "", "Success = the plan passed `needlesim.validation.validate_plan` (reaches the 5 mm "
+            "target sphere without touching a ventricle or vessel and within 150 mm). Wilson 95 % intervals. "
+            "`reachable_share` is the share of starts from which the target is geometrically reachable under the "
+            "curvature bound within 150 mm (obstacles ignored).", "",
+            markdown_table(success, decimals={"rate": 3, "ci_low": 3, "ci_high": 3, "reachable_share": 3},
+                           index_label="planner"),
+            f"{cochran['test']} across planners on the {cochran['problems']} shared problems: "
+            f"Q = {cochran['Q']:.3f}, dof = {cochran['dof']}, p = {_format_p(cochran['p'])}.", "",
+            "Plan status counts:", "", markdown_table(_status_table(plans, order), index_label="planner"), ""]
+    by_metric = {c.metric: c for c in comparisons}
+    out += ["## The paper's metrics beside the paper's tables", ""]
+    for spec in PAPER_METRICS:
+        ours = quantile_table(rows, spec.key, order=order)
+        table = _comparison_table(ours, spec.key, order)
+        out += [f"### Table {spec.paper_table}: {spec.label}", "",
+                markdown_table(table, decimals={c: spec.decimals for c in QUANTILE_COLUMNS}, index_label="planner"),
+                f"- needlesim: {_test_sentence(by_metric[spec.key])}",
+                f"- paper: {PAPER_TESTS[spec.key]}", ""]
+    out += ["## needlesim's extra metrics", ""]
+    for spec in METRICS:
+        if spec.paper_table is None:
+            out += [metric_markdown(quantile_table(rows, spec.key, order=order), spec),
+                    f"- {_test_sentence(by_metric[spec.key])}", ""]
+    out += ["## Files", "", "`plans.csv` (one row per planner x scene x start), `starts.csv`, `tables/*.csv|md`, "
+            "`tables.md`, `statistics.csv|md`, `pairwise.csv`, `success.csv`, `figures/fig5_boxplots.png`, "
+            "`figures/extra_boxplots.png`, `run.json` (throughput).", ""]
+    return "\n".join(out)
+
+
+def _test_sentence(comparison: Any) -> str:
+    if not comparison.omnibus:
+        return f"no test ({comparison.note})"
+    verdict = "equal" if comparison.equal_variances else "unequal"
+    text = (f"Bartlett p = {_format_p(comparison.bartlett_p)} ({verdict} variances); {comparison.omnibus} "
+            f"F = {comparison.omnibus_statistic:.3f}, p = {_format_p(comparison.omnibus_p)}; "
+            f"Kruskal-Wallis p = {_format_p(comparison.kruskal_p)}; {comparison.posthoc}: ")
+    pairs = comparison.pairwise
+    significant = [f"{r.A} vs {r.B} (p {_format_p(r.p)})" for r in pairs.itertuples() if r.significant]
+    text += ("significant pairs " + ", ".join(significant)) if significant else "no significant pair"
+    if comparison.note:
+        text += f" ({comparison.note})"
+    return text
