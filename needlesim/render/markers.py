@@ -12,7 +12,7 @@ import numpy as np
 
 from .gl import import_mujoco
 
-__all__ = ["add_arrow", "add_capsule_chain", "add_sphere", "as_path"]
+__all__ = ["add_arrow", "add_capsule_chain", "add_sphere", "as_path", "thin_path"]
 
 
 def as_path(points: Any, name: str = "path_points") -> np.ndarray:
@@ -23,6 +23,25 @@ def as_path(points: Any, name: str = "path_points") -> np.ndarray:
     if not np.all(np.isfinite(array)):
         raise ValueError(f"{name} must be finite")
     return array
+
+
+def thin_path(points: np.ndarray, spacing: float) -> np.ndarray:
+    """The subset of ``points`` (M, 3) about ``spacing`` mm apart along the path, ends kept.
+
+    Keeps the first point, then each point where the arc length passes the next multiple
+    of ``spacing``, and the last point; selects points, never moves them, so a finely
+    sampled arc stays on the arc. Short capsules overlap each other and a software
+    renderer pays for every covered pixel of each.
+    """
+    points = as_path(points)
+    if len(points) <= 2 or spacing <= 0:
+        return points
+    length = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    bins = np.floor(length / spacing)
+    keep = np.flatnonzero(np.diff(bins, prepend=-1.0) > 0)
+    if keep[-1] != len(points) - 1:
+        keep = np.append(keep, len(points) - 1)
+    return points[keep]
 
 
 def _next_geom(scene: Any, what: str) -> Any:

@@ -9,7 +9,7 @@ import numpy as np
 
 from .camera import CameraView, apply_view, fit_distance, orbit_views, project, resolve_view
 from .gl import context_error, import_mujoco
-from .markers import add_arrow, add_capsule_chain, add_sphere, as_path
+from .markers import add_arrow, add_capsule_chain, add_sphere, as_path, thin_path
 from .meshes import VisualMesh, scene_meshes
 from .style import RenderStyle
 
@@ -163,7 +163,7 @@ class Renderer:
         for path in paths:
             points = as_path(path.points)
             if len(points) >= 2:
-                add_capsule_chain(mv_scene, points, style.needle_radius, path.rgba)
+                add_capsule_chain(mv_scene, thin_path(points, style.segment_length), style.needle_radius, path.rgba)
             if path.tip is not None:
                 position = np.asarray(path.tip.position, dtype=np.float64)
                 add_sphere(mv_scene, position, style.tip_radius, style.tip)

@@ -50,6 +50,10 @@ class RenderStyle:
     sphere and the needle inside it stay visible. ``target_radius`` defaults to the
     paper's 5 mm target region (III-B3). The needle's drawn radius is exaggerated
     (real needles are well under 1 mm) so it stays visible in a 640x480 frame.
+    Paths are sampled ``points_per_step`` points per step (as ``Plan.dense_points``) and
+    drawn as capsules about ``segment_length`` mm long: a 1.25 mm chord of the paper's
+    0.01 mm^-1 arc strays 0.002 mm from it, far below a pixel, and fewer, longer capsules
+    render faster on the CPU.
     """
 
     ventricle: RGBA = (0.15, 0.35, 1.00, 1.0)
@@ -65,7 +69,8 @@ class RenderStyle:
     target_radius: float = 5.0
     show_brain: bool = True
     brain_downsample: int = 2
-    points_per_step: int = 4
+    points_per_step: int = 16
+    segment_length: float = 1.25
     shadows: bool = False
     multisamples: int = 0
     background_top: tuple[float, float, float] = (0.10, 0.11, 0.14)
@@ -74,7 +79,7 @@ class RenderStyle:
     def __post_init__(self) -> None:
         for name in ("ventricle", "vessel", "tumor", "other_structure", "brain", "needle", "tip", "target"):
             object.__setattr__(self, name, _check_rgba(getattr(self, name), name))
-        for name in ("needle_radius", "tip_radius", "target_radius"):
+        for name in ("needle_radius", "tip_radius", "target_radius", "segment_length"):
             if not float(getattr(self, name)) > 0.0:
                 raise ValueError(f"{name} must be > 0 mm, got {getattr(self, name)!r}")
         if int(self.brain_downsample) < 1:
