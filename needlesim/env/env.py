@@ -89,13 +89,34 @@ class _SceneContext:
 
     scene: Scene
     target: np.ndarray
-    region: StartRegion
     builder: ObservationBuilder
     clearance: Callable[[np.ndarray], np.ndarray]
-    voxel_linear: np.ndarray  # (3, 3) world -> voxel
-    voxel_offset: np.ndarray  # (3,)
-    upper: np.ndarray  # (3,) shape - 0.5
-    has_tumor: bool
+    target_tuple: tuple[float, float, float]
+    inside_box: tuple[float, ...] | None  # (x0, y0, z0, x1, y1, z1) for an axis-aligned affine
+    tumor_box: tuple[float, ...] | None  # world box of the tumor voxels, None without tumor
+    region: StartRegion | None = None  # built on the first random start
+
+
+def _axis_aligned_box(scene: Scene) -> tuple[float, ...] | None:
+    """The volume's world box as plain floats when the affine is diagonal, else None."""
+    linear = scene.affine[:3, :3]
+    if np.count_nonzero(linear - np.diag(np.diag(linear))):
+        return None
+    bounds = scene.bounds
+    return tuple(bounds[0].tolist() + bounds[1].tolist())
+
+
+def _tumor_box(scene: Scene) -> tuple[float, ...] | None:
+    """World box (x0, y0, z0, x1, y1, z1) around the tumor voxels, padded by a voxel."""
+    index = np.argwhere(scene.labels == TUMOR)
+    if len(index) == 0:
+        return None
+    corners = scene.voxel_to_world(
+        np.array([[i, j, k] for i in (index[:, 0].min() - 1, index[:, 0].max() + 1)
+                  for j in (index[:, 1].min() - 1, index[:, 1].max() + 1)
+                  for k in (index[:, 2].min() - 1, index[:, 2].max() + 1)], dtype=np.float64)
+    )
+    return tuple(corners.min(axis=0).tolist() + corners.max(axis=0).tolist())
 
 
 class NeedleSteeringEnv(gym.Env):
@@ -166,29 +187,53 @@ class NeedleSteeringEnv(gym.Env):
         if "target" not in scene.landmarks:
             raise ValueError(f"scene {index} ({source}) has no 'target' landmark (and no tumor)")
         config = self.config
-        region = scene.cached(
-            ("needlesim.env.start_region", config.start_side, config.start_width,
-             config.start_length, config.midline_gap),
-            lambda: StartRegion.from_scene(
-                scene, config.start_side, width=config.start_width,
-                length=config.start_length, gap=config.midline_gap,
-            ),
-        )
         clearance = grid_clearance(scene)
         target = np.array(scene.landmarks["target"], dtype=np.float64)
         context = _SceneContext(
             scene=scene,
             target=target,
-            region=region,
             builder=ObservationBuilder(config, scene.bounds, target, clearance),
             clearance=clearance,
-            voxel_linear=scene.inverse_affine[:3, :3].copy(),
-            voxel_offset=scene.inverse_affine[:3, 3].copy(),
-            upper=np.asarray(scene.shape, dtype=np.float64) - 0.5,
-            has_tumor="tumor" in scene.meshes,
+            target_tuple=tuple(target.tolist()),
+            inside_box=_axis_aligned_box(scene),
+            tumor_box=_tumor_box(scene),
         )
         self._contexts[index] = context
         return context
+
+    def start_region(self, index: int) -> StartRegion:
+        """The start region of scene ``index`` for ``config.start_side`` (paper III-B4),
+        built on first use and cached on the scene."""
+        context = self._scene_context(index)
+        if context.region is None:
+            config = self.config
+            scene = context.scene
+            context.region = scene.cached(
+                ("needlesim.env.start_region", config.start_side, config.start_width,
+                 config.start_length, config.midline_gap),
+                lambda: StartRegion.from_scene(
+                    scene, config.start_side, width=config.start_width,
+                    length=config.start_length, gap=config.midline_gap,
+                ),
+            )
+        return context.region
+
+    # ------------------------------------------------------------------ pickling
+    def __getstate__(self) -> dict[str, Any]:
+        """Drop per-process caches (FCL objects, grids, renderer); rebuilt on unpickling."""
+        state = self.__dict__.copy()
+        state["_contexts"] = {}
+        state["_context"] = None
+        state["_renderer"] = None
+        state["_renderer_scene"] = None
+        state["scene"] = None
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        if self.scene_index is not None:
+            self._context = self._scene_context(self.scene_index)
+            self.scene = self._context.scene
 
     # ------------------------------------------------------------------ episode
     def reset(
@@ -210,7 +255,7 @@ class NeedleSteeringEnv(gym.Env):
         context = self._scene_context(index)
         start = options.get("start")
         if start is None:
-            start = context.region.sample(self.np_random, 1)[0]
+            start = self.start_region(index).sample(self.np_random, 1)[0]
         else:
             start = self._validate_start(context, start)
         self._context = context
@@ -262,22 +307,28 @@ class NeedleSteeringEnv(gym.Env):
         return angle, _wrap(self._bevel + angle)
 
     def _inside(self, position: np.ndarray) -> bool:
-        context = self._context
-        ijk = context.voxel_linear @ position + context.voxel_offset
-        return bool(np.all(ijk >= -0.5) and np.all(ijk <= context.upper))
+        box = self._context.inside_box
+        if box is None:
+            return bool(self._context.scene.inside_volume(position)[0])
+        x, y, z = position.tolist()
+        return box[0] <= x <= box[3] and box[1] <= y <= box[4] and box[2] <= z <= box[5]
 
     def _tumor_touched(self, start: np.ndarray, end: np.ndarray, fraction: float) -> bool:
         """Whether the step's chord, up to ``fraction``, passes through a tumor voxel
-        (label volume sampled every half voxel; the arc is within 0.031 mm of the chord)."""
+        (label volume sampled every half voxel; the arc is within 0.031 mm of the chord).
+        A chord whose box misses the tumor's box is rejected without sampling."""
         context = self._context
-        n = int(math.ceil(2.0 * self.config.step_length * fraction)) + 1
+        box = context.tumor_box
+        if box is None:
+            return False
+        for axis in range(3):
+            low, high = min(start[axis], end[axis]), max(start[axis], end[axis])
+            if high < box[axis] or low > box[axis + 3]:
+                return False
+        scene = context.scene
+        n = int(math.ceil(2.0 * self.config.step_length * fraction / scene.voxel_size.min())) + 1
         t = np.linspace(0.0, fraction, n)
-        points = start + t[:, None] * (end - start)
-        ijk = np.rint(points @ context.voxel_linear.T + context.voxel_offset).astype(np.int64)
-        shape = context.scene.labels.shape
-        ok = np.all((ijk >= 0) & (ijk < shape), axis=1)
-        ijk = ijk[ok]
-        return bool(np.any(context.scene.labels[ijk[:, 0], ijk[:, 1], ijk[:, 2]] == TUMOR))
+        return bool(np.any(scene.label_at(start + t[:, None] * (end - start)) == TUMOR))
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Roll as ``action`` says, insert one step; returns the Gymnasium 5-tuple."""
@@ -295,7 +346,8 @@ class NeedleSteeringEnv(gym.Env):
         after = step(before, roll, config.step_length, config.kappa)
         collision_fraction = contact.fraction if contact.hit else math.inf
         target_fraction = arc_sphere_entry(
-            before.position, rolled_frame(before.quaternion, roll), context.target,
+            before.position.tolist(), rolled_frame(before.quaternion.tolist(), roll),
+            context.target_tuple,
             config.target_radius, config.step_length, config.kappa,
         )
         left = not self._inside(after.position)
@@ -304,11 +356,11 @@ class NeedleSteeringEnv(gym.Env):
             collision_fraction, target_fraction, left, self._depth >= config.max_insertion - 1e-9
         )
         tumor = False
-        if context.has_tumor and (config.reward.tumor_mode == "per_step" or not self._tumor_paid):
+        if context.tumor_box is not None and (config.reward.tumor_mode == "per_step" or not self._tumor_paid):
             end = min(1.0, collision_fraction, target_fraction)
             tumor = self._tumor_touched(before.position, after.position, end)
             self._tumor_paid |= tumor
-        distance = float(np.linalg.norm(context.target - after.position))
+        distance = math.dist(context.target_tuple, after.position.tolist())
         terms = reward_terms(
             config.reward, closer=distance < self._distance, termination=termination, tumor=tumor
         )

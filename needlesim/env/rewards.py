@@ -39,16 +39,26 @@ TERMINATIONS = ("target", "obstacle", "out_of_bounds", "max_depth")
 _STRAIGHT = 1e-8
 
 
-def rolled_frame(quaternion: Sequence[float], roll: float) -> np.ndarray:
-    """(3, 3) rotation of the tip frame after rolling ``roll`` rad about its +z axis."""
+def rolled_frame(quaternion: Sequence[float], roll: float) -> tuple[tuple[float, ...], ...]:
+    """Columns ``(x, y, z)`` of the tip frame after rolling ``roll`` rad about its +z axis.
+
+    Plain floats (this runs once per environment step): a scalar-last unit quaternion's
+    rotation matrix columns, the first two turned by the roll.
+    """
+    qx, qy, qz, qw = quaternion
+    x0 = (1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy + qz * qw), 2.0 * (qx * qz - qy * qw))
+    y0 = (2.0 * (qx * qy - qz * qw), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz + qx * qw))
+    z0 = (2.0 * (qx * qz + qy * qw), 2.0 * (qy * qz - qx * qw), 1.0 - 2.0 * (qx * qx + qy * qy))
     c, s = math.cos(roll), math.sin(roll)
-    return rotation_matrix(quaternion) @ np.array(((c, -s, 0.0), (s, c, 0.0), (0.0, 0.0, 1.0)))
+    x1 = (c * x0[0] + s * y0[0], c * x0[1] + s * y0[1], c * x0[2] + s * y0[2])
+    y1 = (c * y0[0] - s * x0[0], c * y0[1] - s * x0[1], c * y0[2] - s * x0[2])
+    return x1, y1, z0
 
 
 def arc_sphere_entry(
-    start: np.ndarray,
-    frame: np.ndarray,
-    centre: np.ndarray,
+    start: Sequence[float],
+    frame: Sequence[Sequence[float]],
+    centre: Sequence[float],
     radius: float,
     length: float,
     kappa: float,
@@ -57,8 +67,8 @@ def arc_sphere_entry(
 
     Args:
         start: (3,) mm start of the arc (the tip before the step).
-        frame: (3, 3) rolled tip frame (:func:`rolled_frame`): the arc leaves along its
-            +z column and bends toward its +y column.
+        frame: the rolled tip frame's columns ``(x, y, z)`` (:func:`rolled_frame`): the arc
+            leaves along ``z`` and bends toward ``y``.
         centre: (3,) mm sphere centre; ``radius`` in mm.
         length: arc length in mm; ``kappa`` curvature in mm^-1.
 
@@ -66,10 +76,11 @@ def arc_sphere_entry(
     distance along the arc is ``|c - t|^2 + R^2 - 2 R rho cos(phi - phi*)`` (``c`` the
     circle's centre, ``R = 1/kappa``), solved in closed form for ``phi``.
     """
-    d = centre - start
-    tx = float(d @ frame[:, 0])
-    ty = float(d @ frame[:, 1])
-    tz = float(d @ frame[:, 2])
+    dx, dy, dz = centre[0] - start[0], centre[1] - start[1], centre[2] - start[2]
+    (ax, ay, az), (bx, by, bz), (cx, cy, cz) = frame
+    tx = dx * ax + dy * ay + dz * az
+    ty = dx * bx + dy * by + dz * bz
+    tz = dx * cx + dy * cy + dz * cz
     r2 = radius * radius
     if tx * tx + ty * ty + tz * tz <= r2:
         return 0.0
