@@ -172,6 +172,12 @@ def reward_terms(
     }
 
 
+_RELABEL_KEYS = (
+    "goal_scale", "goal_offset", "step_start", "roll", "collision_fraction", "left_volume",
+    "reward_terms",
+)
+
+
 def _as_info_list(info: Any, n: int) -> list[Mapping[str, Any]]:
     if isinstance(info, Mapping):
         return [info] * n
@@ -214,6 +220,13 @@ def relabelled_reward(
         )
     n = achieved.shape[0]
     infos = _as_info_list(info, n)
+    missing = [key for key in _RELABEL_KEYS if key not in infos[0]] if n else []
+    if missing:
+        raise ValueError(
+            f"info lacks {missing}: relabelled rewards need each transition's info (the "
+            "obstacle and out-of-bounds events do not follow from the goals); with SB3 use "
+            'HerReplayBuffer with replay_buffer_kwargs={"copy_info_dict": True}'
+        )
     scale = np.array([i["goal_scale"] for i in infos], dtype=np.float64)
     offset = np.array([i["goal_offset"] for i in infos], dtype=np.float64)
     start = np.array([i["step_start"] for i in infos], dtype=np.float64)
