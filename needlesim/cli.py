@@ -15,6 +15,7 @@ from typing import Sequence
 
 COMMAND_MODULES: tuple[str, ...] = (
     "needlesim.commands",
+    "needlesim.evaluation.commands",
     "needlesim.render.commands",
 )
 

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from needlesim.kinematics import Pose, tip_direction
+from needlesim.kinematics import DEFAULT_KAPPA, INSERTION_QUATERNION, Pose, tip_direction
 from needlesim.labels import TUMOR
 from needlesim.plan import Plan
 
@@ -36,12 +36,14 @@ class MetricsConfig:
     Attributes:
         points_per_step: samples per 5 mm arc for the swept-path metrics (16 -> 0.31 mm).
         max_insertion_depth: insertion bound for reachability, mm (paper: 150 mm).
+        kappa: curvature bound for reachability, mm^-1 (paper: 0.01).
         flip_threshold_deg: a bevel change larger than this counts as a flip, degrees.
         success_tolerance: slack on the target radius for success, mm.
     """
 
     points_per_step: int = 16
     max_insertion_depth: float = 150.0
+    kappa: float = DEFAULT_KAPPA
     flip_threshold_deg: float = 90.0
     success_tolerance: float = 1e-6
 
@@ -50,6 +52,8 @@ class MetricsConfig:
             raise ValueError(f"points_per_step must be >= 1, got {self.points_per_step!r}")
         if not self.max_insertion_depth > 0:
             raise ValueError(f"max_insertion_depth must be > 0 mm, got {self.max_insertion_depth!r}")
+        if not self.kappa >= 0:
+            raise ValueError(f"kappa must be >= 0 mm^-1, got {self.kappa!r}")
         if not 0 < self.flip_threshold_deg < 180:
             raise ValueError(f"flip_threshold_deg must lie in (0, 180), got {self.flip_threshold_deg!r}")
         if self.success_tolerance < 0:
@@ -164,6 +168,13 @@ def shortest_reach_length(position: np.ndarray, direction: np.ndarray, target: n
     return _cc_length(x, y, radius)
 
 
+def problem_reach_length(start: np.ndarray, target: np.ndarray, kappa: float = DEFAULT_KAPPA) -> float:
+    """:func:`shortest_reach_length` from ``start`` in the paper's insertion frame (pointing
+    inferior): a property of the problem, the same for every planner (mm)."""
+    direction = tip_direction(Pose(np.asarray(start, dtype=np.float64), INSERTION_QUATERNION))
+    return shortest_reach_length(start, direction, target, kappa)
+
+
 def clearance_metrics(scene: object, points: np.ndarray) -> dict[str, float | str]:
     """Minimum signed clearance (mm) of ``points`` to each obstacle and overall.
 
@@ -192,11 +203,11 @@ def plan_metrics(scene: object, plan: Plan, *, valid: bool, config: MetricsConfi
     """Every metric of ``plan`` in ``scene`` as one flat dict (a row of ``plans.csv``).
 
     ``valid`` is the validator's verdict (``needlesim.validation.validate_plan``); success
-    requires it and a final tip within the target radius.
+    requires it and a final tip within the target radius. Reachability is judged from the
+    start position in the insertion frame under ``config.kappa``, whatever the planner did.
     """
     points = plan.dense_points(int(config.points_per_step))
-    start = Pose.from_array(plan.poses[0])
-    reach = shortest_reach_length(start.position, tip_direction(start), plan.target, plan.kappa)
+    reach = problem_reach_length(plan.positions[0], plan.target, config.kappa)
     distance = final_distance(plan)
     row: dict[str, float | int | bool | str] = {
         "n_steps": plan.n_steps,

@@ -73,7 +73,8 @@ def draw_starts(scene_paths: Sequence[str | Path], n: int, seed: int, *, side: s
 def read_starts(path: str | Path) -> pd.DataFrame:
     """Read a ``starts.csv``; raises ``ValueError`` naming the file if columns are missing."""
     path = Path(path)
-    frame = pd.read_csv(path, dtype={"scene_id": str, "scene_path": str, "side": str})
+    frame = pd.read_csv(path, dtype={"scene_id": str, "scene_path": str, "side": str, "x": float, "y": float,
+                                     "z": float})
     missing = [c for c in STARTS_COLUMNS if c not in frame.columns]
     if missing:
         raise ValueError(f"start file {path} lacks the column(s) {', '.join(missing)}")

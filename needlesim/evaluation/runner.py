@@ -20,7 +20,7 @@ import os
 import time
 import traceback
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -33,8 +33,8 @@ from needlesim.plan import Plan, atomic_write_text
 
 KEY_COLUMNS = ["planner", "scene_id", "start_index"]
 ROW_COLUMNS = [
-    *KEY_COLUMNS, "start_x", "start_y", "start_z", "status", "claimed_reached", "valid", "validation_reason",
-    "success", "reachable", "n_steps", "path_length_mm", "computation_time_s", "min_obstacle_distance_mm",
+    *KEY_COLUMNS, "start_x", "start_y", "start_z", "status", "claimed_reached", "valid", "validation_failure",
+    "validation_reason", "success", "reachable", "n_steps", "path_length_mm", "computation_time_s", "min_obstacle_distance_mm",
     "nearest_obstacle", "min_ventricle_distance_mm", "min_vessel_distance_mm", "total_rotation_deg",
     "total_roll_deg", "length_inside_tumor_mm", "final_distance_to_target_mm", "bevel_flips", "shortest_feasible_length_mm",
     "wall_time_s", "error",
@@ -108,6 +108,7 @@ def _base_row(task: Task) -> dict[str, Any]:
     p = task.problem
     row.update(planner=task.planner.name, scene_id=p.scene_id, start_index=p.start_index,
                start_x=p.start[0], start_y=p.start[1], start_z=p.start[2], error="", validation_reason="",
+               validation_failure="",
                nearest_obstacle="none")
     return row
 
@@ -125,7 +126,7 @@ def run_task(task: Task) -> TaskResult:
         verdict = validate_plan(scene, plan)
         row.update(plan_metrics(scene, plan, valid=bool(verdict.valid), config=task.metrics))
         row.update(status=plan.status, claimed_reached=bool(plan.reached_target), valid=bool(verdict.valid),
-                   validation_reason=str(verdict.reason or ""))
+                   validation_failure=str(verdict.failure or ""), validation_reason=str(verdict.reason or ""))
         plan_dict: dict[str, Any] | None = plan.to_dict()
     except Exception as error:  # noqa: BLE001 - recorded in the row and retried on resume
         last = traceback.format_exception_only(type(error), error)[-1].strip()
@@ -147,13 +148,14 @@ class ResultStore:
         if not self.path.exists():
             return pd.DataFrame(columns=ROW_COLUMNS)
         frame = pd.read_csv(self.path, dtype={"scene_id": str, "planner": str, "error": str,
-                                              "validation_reason": str, "nearest_obstacle": str},
+                                              "validation_reason": str, "nearest_obstacle": str,
+                                              "validation_failure": str},
                             keep_default_na=False, na_values=["", "nan", "NaN"])
         missing = [c for c in ROW_COLUMNS if c not in frame.columns]
         if missing:
             raise ValueError(f"results file {self.path} lacks the column(s) {', '.join(missing)}; "
                              "it was not written by this version of needlesim evaluate")
-        for column in ("error", "validation_reason", "nearest_obstacle"):
+        for column in ("error", "validation_reason", "validation_failure", "nearest_obstacle"):
             frame[column] = frame[column].fillna("")
         return frame[ROW_COLUMNS]
 
@@ -310,7 +312,7 @@ def run_tasks(tasks: Sequence[Task], out_dir: str | Path, config: RunConfig = Ru
               on_result: Callable[[TaskResult], None] | None = None) -> RunSummary:
     """Run the tasks not yet in ``out_dir/plans.csv``; append rows as they finish.
 
-    Returns the throughput summary, also written to ``out_dir/run.json``.
+    Returns the throughput summary.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -357,7 +359,6 @@ def run_tasks(tasks: Sequence[Task], out_dir: str | Path, config: RunConfig = Ru
     planners = list(dict.fromkeys(t.planner.name for t in tasks))
     scenes = list(dict.fromkeys(t.problem.scene_id for t in tasks))
     store.sort(planners, scenes)
-    atomic_write_text(out_dir / "run.json", json.dumps(asdict(summary), indent=1))
     return summary
 
 
