@@ -78,7 +78,7 @@ def _comparison_table(ours: pd.DataFrame, metric: str, order: Sequence[str]) -> 
             index.append(name)
         label = PAPER_NAMES.get(name)
         if paper is not None and label in paper.index:
-            rows.append({"source": "paper", **paper.loc[label].to_dict(), "n": 680})
+            rows.append({"source": "paper", **paper.loc[label].to_dict(), "n": math.nan})  # n not stated
             index.append(label)
     return pd.DataFrame(rows, index=pd.Index(index, name="planner"))
 
@@ -96,9 +96,16 @@ def _success_table(plans: pd.DataFrame, order: Sequence[str]) -> pd.DataFrame:
 
 
 def _format_p(p: float) -> str:
+    """A p-value for a table cell."""
     if p is None or not math.isfinite(p):
         return "–"
     return "< 1e-4" if p < 1e-4 else f"{p:.4f}"
+
+
+def _p_text(p: float) -> str:
+    """A p-value for a sentence: ``p = 0.0123`` or ``p < 1e-4``."""
+    cell = _format_p(p)
+    return f"p {cell}" if cell.startswith("<") else f"p = {cell}"
 
 
 def _statistics_markdown(summary: pd.DataFrame, pairwise: pd.DataFrame) -> str:
@@ -186,8 +193,7 @@ def _report_text(plans: pd.DataFrame, rows: pd.DataFrame, order: Sequence[str], 
             "curvature bound within 150 mm (obstacles ignored).", "",
             markdown_table(success, decimals={"rate": 3, "ci_low": 3, "ci_high": 3, "reachable_share": 3},
                            index_label="planner"),
-            f"{cochran['test']} across planners on the {cochran['problems']} shared problems: "
-            f"Q = {cochran['Q']:.3f}, dof = {cochran['dof']}, p = {_format_p(cochran['p'])}.", "",
+            _cochran_sentence(cochran), "",
             "Plan status counts:", "", markdown_table(_status_table(plans, order), index_label="planner"), ""]
     by_metric = {c.metric: c for c in comparisons}
     out += ["## The paper's metrics beside the paper's tables", ""]
@@ -195,7 +201,8 @@ def _report_text(plans: pd.DataFrame, rows: pd.DataFrame, order: Sequence[str], 
         ours = quantile_table(rows, spec.key, order=order)
         table = _comparison_table(ours, spec.key, order)
         out += [f"### Table {spec.paper_table}: {spec.label}", "",
-                markdown_table(table, decimals={c: spec.decimals for c in QUANTILE_COLUMNS}, index_label="planner"),
+                markdown_table(table, decimals={**{c: spec.decimals for c in QUANTILE_COLUMNS}, "n": 0},
+                               index_label="planner"),
                 f"- needlesim: {_test_sentence(by_metric[spec.key])}",
                 f"- paper: {PAPER_TESTS[spec.key]}", ""]
     out += ["## needlesim's extra metrics", ""]
@@ -209,15 +216,22 @@ def _report_text(plans: pd.DataFrame, rows: pd.DataFrame, order: Sequence[str], 
     return "\n".join(out)
 
 
+def _cochran_sentence(cochran: dict[str, Any]) -> str:
+    head = f"{cochran['test']} for equal success rates on the {cochran['problems']} problems every planner ran: "
+    if not math.isfinite(cochran["Q"]):
+        return head + "undefined (fewer than two planners, or no problem on which they disagree)."
+    return head + f"Q = {cochran['Q']:.3f}, dof = {cochran['dof']}, {_p_text(cochran['p'])}."
+
+
 def _test_sentence(comparison: Any) -> str:
     if not comparison.omnibus:
         return f"no test ({comparison.note})"
     verdict = "equal" if comparison.equal_variances else "unequal"
-    text = (f"Bartlett p = {_format_p(comparison.bartlett_p)} ({verdict} variances); {comparison.omnibus} "
-            f"F = {comparison.omnibus_statistic:.3f}, p = {_format_p(comparison.omnibus_p)}; "
-            f"Kruskal-Wallis p = {_format_p(comparison.kruskal_p)}; {comparison.posthoc}: ")
+    text = (f"Bartlett {_p_text(comparison.bartlett_p)} ({verdict} variances); {comparison.omnibus} "
+            f"F = {comparison.omnibus_statistic:.3f}, {_p_text(comparison.omnibus_p)}; "
+            f"Kruskal-Wallis {_p_text(comparison.kruskal_p)}; {comparison.posthoc}: ")
     pairs = comparison.pairwise
-    significant = [f"{r.A} vs {r.B} (p {_format_p(r.p)})" for r in pairs.itertuples() if r.significant]
+    significant = [f"{r.A} vs {r.B} ({_p_text(r.p)})" for r in pairs.itertuples() if r.significant]
     text += ("significant pairs " + ", ".join(significant)) if significant else "no significant pair"
     if comparison.note:
         text += f" ({comparison.note})"

@@ -235,7 +235,7 @@ def success_cochran(data: pd.DataFrame, *, group: str = "planner", subject: tupl
     """Cochran's Q test (pingouin) of equal success rates on the problems every group attempted.
 
     Returns ``{"test", "Q", "dof", "p", "problems"}``; ``Q``/``p`` are NaN when undefined
-    (fewer than two groups, no shared problem, or no variation in outcomes).
+    (fewer than two groups, no shared problem, or no problem on which the groups disagree).
     """
     import pingouin as pg
 
@@ -251,8 +251,8 @@ def success_cochran(data: pd.DataFrame, *, group: str = "planner", subject: tupl
     frame[success] = frame[success].astype(bool).astype(int)
     result: dict[str, float | int | str] = {"test": "Cochran's Q", "Q": math.nan, "dof": groups - 1, "p": math.nan,
                                             "problems": int(len(shared))}
-    if groups < 2 or len(shared) == 0 or frame[success].nunique() < 2:
-        return result
+    if groups < 2 or len(shared) == 0 or frame.groupby("problem")[success].nunique().max() < 2:
+        return result  # no problem where planners disagree: Q is 0/0
     row = pg.cochran(data=frame, dv=success, within=group, subject="problem").iloc[0]
     result.update(Q=float(row["Q"]), dof=int(row["dof"]), p=float(row["p_unc"]))
     return result

@@ -53,7 +53,7 @@ def markdown_table(frame: pd.DataFrame, *, decimals: int | dict[str, int] = 2, i
     columns = [str(c) for c in frame.columns]
     header = ([index_label] if index else []) + columns
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] * len(header)) + "|"]
-    for label, row in frame.iterrows():
+    for label, row in frame.astype(object).iterrows():  # object keeps integer columns integral
         cells = [str(label)] if index else []
         for column, value in zip(columns, row.tolist()):
             places = decimals.get(column, 2) if isinstance(decimals, dict) else decimals
