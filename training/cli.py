@@ -102,9 +102,11 @@ def options_from_args(algo: str, args: argparse.Namespace, argv: Sequence[str]) 
         from training.envs import env_config
 
         env_config(config)  # fail now, not after loading scenes, on a bad --observation
-        train_scenes = resolve_scene_paths(args.scenes, args.split, args.train_limit, "--scenes/--split")
+        train_scenes = resolve_scene_paths(args.scenes, args.split, args.train_limit,
+                                           "--scenes" if args.scenes else f"--split {args.split}")
         if not args.no_eval:
-            eval_scenes = resolve_scene_paths(args.eval_scenes, "test", args.eval_limit, "--eval-scenes")
+            eval_scenes = resolve_scene_paths(args.eval_scenes, "test", args.eval_limit,
+                                              "--eval-scenes" if args.eval_scenes else "--eval-scenes (cohort test split)")
     out = args.out or Path("runs") / algo / f"{time.strftime('%Y%m%d-%H%M%S')}-seed{args.seed}"
     if (out / "config.yaml").exists():
         raise ConfigError(f"--out: {out} already holds a run; use --resume {out} to continue it, or another --out")

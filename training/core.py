@@ -63,7 +63,7 @@ from training.evaluation import (
     write_json,
     write_text,
 )
-from training.loading import check_spaces
+from training.loading import check_spaces, load_model
 from training.policies import CUSTOM_POLICIES, activation_class
 
 EXIT_INTERRUPTED = 130
@@ -132,7 +132,8 @@ def build_model(config: TrainConfig, env: VecEnv, seed: int, device: str = "auto
             if policy == "MlpPolicy":
                 policy = "MultiInputPolicy"
             kwargs["replay_buffer_class"] = HerReplayBuffer
-            kwargs["replay_buffer_kwargs"] = dict(config.her_kwargs)
+            # The needle env's compute_reward needs each transition's info (events, step start).
+            kwargs["replay_buffer_kwargs"] = {"copy_info_dict": True, **config.her_kwargs}
     return cls(policy, env, policy_kwargs=sb3_policy_kwargs(config), seed=seed, device=device, verbose=0, **kwargs)
 
 
@@ -197,10 +198,7 @@ def _resume_model(opts: RunOptions, env: VecEnv) -> BaseAlgorithm:
     if not ckpts:
         raise FileNotFoundError(f"--resume: no checkpoint in {opts.out / 'checkpoints'}")
     steps, path = ckpts[-1]
-    cls = ALGORITHMS[opts.config.algo]
-    model = cls.load(path, device=opts.device)
-    check_spaces(model, env, f"checkpoint {path}")
-    model.set_env(env)
+    model = load_model(path, env, opts.config.algo, opts.device, for_training=True)
     if opts.config.algo in OFF_POLICY:
         rb = replay_buffer_path(opts.out / "checkpoints", steps)
         if not rb.is_file():

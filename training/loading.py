@@ -16,6 +16,7 @@ import gymnasium as gym
 import numpy as np
 import yaml
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.save_util import load_from_zip_file
 
 from training.config import ALGORITHMS
 
@@ -60,10 +61,12 @@ def check_spaces(model: BaseAlgorithm, env: gym.Env | Any, source: str = "model"
     diffs = space_differences(model.observation_space, env.observation_space, "observation space")
     diffs += space_differences(model.action_space, env.action_space, "action space")
     if diffs:
-        raise SpaceMismatchError(
-            f"{source} does not fit this environment:\n  - " + "\n  - ".join(diffs)
-            + "\n(was it trained with another --observation mode, or with/without --her?)"
-        )
+        raise SpaceMismatchError(_mismatch_message(source, diffs))
+
+
+def _mismatch_message(source: str, diffs: list[str]) -> str:
+    return (f"{source} does not fit this environment:\n  - " + "\n  - ".join(diffs)
+            + "\n(was it trained with another --observation mode, or with/without --her?)")
 
 
 def algo_of(path: str | Path) -> str:
@@ -86,8 +89,24 @@ def algo_of(path: str | Path) -> str:
     raise ValueError(f"model {str(path)!r}: cannot tell its algorithm (policy module {module!r}); pass algo=")
 
 
-# Replaces pickled training-only objects, so a model saved with another Python still loads for inference.
-INFERENCE_OBJECTS = {"learning_rate": 0.0, "lr_schedule": lambda _: 0.0, "clip_range": lambda _: 0.0}
+# Replaces pickled training-only objects, so a model saved with another Python still loads for
+# inference, and gives off-policy models a one-transition buffer instead of the 1e6 (or HER) one.
+INFERENCE_OBJECTS = {
+    "learning_rate": 0.0,
+    "lr_schedule": lambda _: 0.0,
+    "clip_range": lambda _: 0.0,
+    "buffer_size": 1,
+    "replay_buffer_class": None,
+    "replay_buffer_kwargs": {},
+}
+
+
+def saved_spaces(path: str | Path) -> tuple[gym.Space, gym.Space]:
+    """(observation space, action space) stored in a model file, without building the model."""
+    data, _, _ = load_from_zip_file(path, custom_objects=INFERENCE_OBJECTS, device="cpu")
+    if data is None or "observation_space" not in data:
+        raise ValueError(f"model {str(path)!r} holds no observation/action spaces")
+    return data["observation_space"], data["action_space"]
 
 
 def load_model(path: str | Path, env: gym.Env | Any | None = None, algo: str | None = None,
@@ -104,8 +123,14 @@ def load_model(path: str | Path, env: gym.Env | Any | None = None, algo: str | N
     algo = algo or algo_of(path)
     if algo not in ALGORITHMS:
         raise ValueError(f"algo: unknown algorithm {algo!r}; choose one of {sorted(ALGORITHMS)}")
-    custom = None if for_training else INFERENCE_OBJECTS
-    model = ALGORITHMS[algo].load(path, device=device, custom_objects=custom)
     if env is not None:
-        check_spaces(model, env, f"model {path}")
-    return model
+        obs_space, act_space = saved_spaces(path)
+        diffs = space_differences(obs_space, env.observation_space, "observation space")
+        diffs += space_differences(act_space, env.action_space, "action space")
+        if diffs:
+            raise SpaceMismatchError(_mismatch_message(f"model {path}", diffs))
+    custom = None if for_training else INFERENCE_OBJECTS
+    try:
+        return ALGORITHMS[algo].load(path, env=env, device=device, custom_objects=custom)
+    except AssertionError as exc:  # SB3 asserts an env for HerReplayBuffer
+        raise ValueError(f"model {path}: {exc} (pass env= to continue training a HER model)") from exc

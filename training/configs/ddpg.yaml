@@ -34,4 +34,5 @@ needlesim/NeedleSteering-v0:
   her_kwargs:
     n_sampled_goal: 4
     goal_selection_strategy: future
+    copy_info_dict: true  # the needle env relabels rewards from the stored step infos
   env_kwargs: {}

@@ -1,0 +1,102 @@
+"""The training configs hold the paper's hyperparameters (FNPG-NH III-B1); bad options fail clearly."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from torch import nn
+
+from training.config import ConfigError, apply_overrides, load_config, parse_override
+from training.policies import PaperActorCriticPolicy
+
+
+def test_sac_config_is_the_papers() -> None:
+    c = load_config("sac")
+    h = c.hyperparams
+    assert c.policy == "MlpPolicy"
+    assert c.policy_kwargs["net_arch"] == [256, 256]
+    assert c.policy_kwargs["activation_fn"] == "relu"
+    assert h["buffer_size"] == 1_000_000
+    assert h["batch_size"] == 256
+    assert h["learning_rate"] == pytest.approx(3e-4)
+    assert h["gamma"] == pytest.approx(0.99)
+    assert h["tau"] == pytest.approx(0.005)
+
+
+def test_ddpg_config_is_the_papers() -> None:
+    c = load_config("ddpg")
+    h = c.hyperparams
+    assert c.policy_kwargs["net_arch"] == [400, 300]
+    assert c.policy_kwargs["activation_fn"] == "relu"
+    assert h["buffer_size"] == 1_000_000
+    assert h["learning_rate"] == pytest.approx(1e-3)
+    assert h["batch_size"] == 100
+    assert h["gamma"] == pytest.approx(0.99)
+    assert h["tau"] == pytest.approx(0.005)
+    assert c.noise_type == "ornstein-uhlenbeck"
+
+
+def test_ppo_config_is_the_papers() -> None:
+    c = load_config("ppo")
+    h = c.hyperparams
+    assert c.policy == "PaperMlpPolicy"
+    assert c.policy_kwargs["net_arch"] == {"pi": [64, 64], "vf": [64, 64]}
+    assert c.policy_kwargs["pi_activations"] == ["relu", "tanh"]
+    assert c.policy_kwargs["vf_activations"] == ["relu", "linear"]
+    assert h["batch_size"] == 64
+    assert h["learning_rate"] == pytest.approx(3e-4)
+    assert h["gamma"] == pytest.approx(0.99)
+    assert h["gae_lambda"] == pytest.approx(0.95)
+    assert h["clip_range"] == pytest.approx(0.2)
+
+
+def test_ppo_policy_has_per_layer_activations() -> None:
+    from gymnasium import spaces
+    import numpy as np
+
+    obs = spaces.Box(-1, 1, (11,), np.float32)
+    act = spaces.Box(-1, 1, (1,), np.float32)
+    policy = PaperActorCriticPolicy(obs, act, lambda _: 3e-4, net_arch={"pi": [64, 64], "vf": [64, 64]},
+                                    pi_activations=["relu", "tanh"], vf_activations=["relu", "linear"])
+    pi = [type(m) for m in policy.mlp_extractor.policy_net]
+    vf = [type(m) for m in policy.mlp_extractor.value_net]
+    assert pi == [nn.Linear, nn.ReLU, nn.Linear, nn.Tanh]
+    assert vf == [nn.Linear, nn.ReLU, nn.Linear, nn.Identity]
+    assert policy.mlp_extractor.policy_net[0].out_features == 64
+    actions, values, _ = policy(torch.zeros(3, 11))
+    assert actions.shape == (3, 1) and values.shape == (3, 1)
+
+
+def test_overrides_reach_nested_keys_and_read_yaml_values() -> None:
+    assert parse_override("learning_rate=3e-4") == (["learning_rate"], pytest.approx(3e-4))
+    assert parse_override("policy_kwargs.net_arch=[32, 32]") == (["policy_kwargs", "net_arch"], [32, 32])
+    out = apply_overrides({"policy_kwargs": {"net_arch": [1]}}, ["policy_kwargs.net_arch=[8,8]", "gamma=0.9"])
+    assert out == {"policy_kwargs": {"net_arch": [8, 8]}, "gamma": 0.9}
+    c = load_config("sac", overrides=["learning_starts=10", "policy_kwargs.net_arch=[32,32]"])
+    assert c.hyperparams["learning_starts"] == 10 and c.policy_kwargs["net_arch"] == [32, 32]
+
+
+@pytest.mark.parametrize(
+    ("algo", "override", "message"),
+    [
+        ("sac", "not_an_option=1", "unknown option 'not_an_option' for SAC"),
+        ("ppo", "buffer_size=10", "unknown option 'buffer_size' for PPO"),
+        ("sac", "seed=3", "use --seed"),
+        ("sac", "n_timesteps=-5", "n_timesteps (--timesteps) must be a positive integer"),
+        ("ppo", "her=true", "needs an off-policy algorithm"),
+        ("sac", "gamma=1.5", "option 'gamma'"),
+        ("sac", "policy_kwargs.activation_fn=swish", "unknown activation 'swish'"),
+        ("sac", "noise_type=pink", "noise_type"),
+        ("sac", "no_equals_sign", "expected key=value"),
+    ],
+)
+def test_bad_options_are_named(algo: str, override: str, message: str) -> None:
+    with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        load_config(algo, overrides=[override])
+
+
+def test_unknown_algorithm_and_missing_config_file(tmp_path) -> None:
+    with pytest.raises(ConfigError, match="unknown algorithm 'td4'"):
+        load_config("td4")
+    with pytest.raises(ConfigError, match="--config: file .* does not exist"):
+        load_config("sac", tmp_path / "nope.yaml")
