@@ -40,7 +40,7 @@ from typing import TYPE_CHECKING, Callable, Sequence
 import numpy as np
 from gymnasium import spaces
 
-from needlesim.kinematics import INSERTION_QUATERNION, rotation_matrix
+from needlesim.kinematics import INSERTION_QUATERNION
 
 if TYPE_CHECKING:  # pragma: no cover
     from needlesim.env.config import EnvConfig
@@ -182,7 +182,7 @@ class ObservationBuilder:
         """Observation of a tip at ``position`` (3,) mm with world ``quaternion`` (4,),
         absolute ``bevel`` angle (rad) and ``depth`` (mm inserted so far)."""
         out = np.empty(self.size, dtype=np.float32)
-        rotation = None
+        frame = None
         i = 0
         for name in self.features:
             n = self.sizes[name]
@@ -190,20 +190,21 @@ class ObservationBuilder:
                 out[i:i + 3] = (position - self.centre) / self.half
             elif name == "orientation":
                 out[i:i + 4] = relative_quaternion(quaternion.tolist())
-            elif name in ("goal_tip", "goal_distance"):
-                delta = self.target - position
-                if name == "goal_tip":
-                    if rotation is None:
-                        rotation = rotation_matrix(quaternion)
-                    out[i:i + 3] = (delta @ rotation) / self.config.max_insertion
-                else:
-                    out[i] = math.sqrt(float(delta @ delta)) / self.config.max_insertion
+            elif name == "goal_tip":
+                if frame is None:
+                    frame = _frame_columns(quaternion.tolist())
+                dx, dy, dz = (self.target - position).tolist()
+                scale = 1.0 / self.config.max_insertion
+                for j, (cx, cy, cz) in enumerate(frame):
+                    out[i + j] = (dx * cx + dy * cy + dz * cz) * scale
+            elif name == "goal_distance":
+                out[i] = math.dist(self.target.tolist(), position.tolist()) / self.config.max_insertion
             elif name == "clearance":
                 out[i] = self.clearance_fn(position[None, :])[0] / self.config.probe_scale
             elif name == "probes":
-                if rotation is None:
-                    rotation = rotation_matrix(quaternion)
-                out[i:i + n] = self._probes(position, rotation, bevel)
+                if frame is None:
+                    frame = _frame_columns(quaternion.tolist())
+                out[i:i + n] = self._probes(position, np.array(frame).T, bevel)
             elif name == "depth":
                 out[i] = depth / self.config.max_insertion
             elif name == "bevel":
@@ -220,6 +221,16 @@ class ObservationBuilder:
             rotation = rotation @ np.array(((c, -s, 0.0), (s, c, 0.0), (0.0, 0.0, 1.0)))
         points = position + self._probe_local @ rotation.T
         return np.asarray(self.clearance_fn(points), dtype=np.float64) / self.config.probe_scale
+
+
+def _frame_columns(q: Sequence[float]) -> tuple[tuple[float, float, float], ...]:
+    """Tip frame axes (x, y, z) in the scene frame of a scalar-last unit quaternion."""
+    qx, qy, qz, qw = q
+    return (
+        (1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy + qz * qw), 2.0 * (qx * qz - qy * qw)),
+        (2.0 * (qx * qy - qz * qw), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz + qx * qw)),
+        (2.0 * (qx * qz + qy * qw), 2.0 * (qy * qz - qx * qw), 1.0 - 2.0 * (qx * qx + qy * qy)),
+    )
 
 
 def _probe_points_local(config: "EnvConfig") -> np.ndarray:

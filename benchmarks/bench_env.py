@@ -1,0 +1,140 @@
+"""Throughput of NeedleSteeringEnv.step on a 256^3 scene, beside SB3 SAC's update rate.
+
+The environment must never be the bottleneck of training (issue 4): this prints env steps
+per second (single process, random actions, resets included) for the observation modes,
+the cost of the exact core alone (kinematics.step + collision.check_step, the floor of any
+step), and the steps per second of SB3 SAC with the paper's settings (256x256, batch 256,
+one gradient step per env step) measured in the same run on the same scene.
+
+    .venv/bin/python benchmarks/bench_env.py                 # default cohort scene or a 256^3 toy
+    .venv/bin/python benchmarks/bench_env.py --scene PATH.npz --steps 20000 --sac-steps 500
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def pick_scene(path: str | None) -> tuple[object, str]:
+    """The scene to measure: ``path``, else the first train scene of the default cohort,
+    else a 256^3 synthetic toy scene (said so in the output)."""
+    from needlesim.scene import Scene
+
+    if path:
+        return Scene.load(path), path
+    try:
+        from needlesim.anatomy.cohort import cohort_scene_paths
+
+        paths = list(cohort_scene_paths("train"))
+        if paths:
+            return Scene.load(paths[0]), f"{paths[0]} (default cohort, train split)"
+    except Exception as error:  # the cohort is another module; fall back, and say why
+        print(f"default cohort unavailable ({type(error).__name__}: {error}); using a toy scene")
+    from needlesim.synthetic import toy_scene
+
+    return toy_scene(seed=0, shape=(256, 256, 256)), "needlesim.synthetic.toy_scene(shape=(256, 256, 256))"
+
+
+def env_rate(env, actions: np.ndarray, seed: int = 0) -> tuple[float, int]:
+    """(steps per second, episodes) of ``env`` over ``actions``, resets included."""
+    env.reset(seed=seed)
+    episodes = 0
+    start = time.perf_counter()
+    for action in actions:
+        _, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            env.reset()
+            episodes += 1
+    return len(actions) / (time.perf_counter() - start), episodes
+
+
+def core_rate(env, actions: np.ndarray) -> float:
+    """Steps per second of kinematics.step + collision.check_step alone, same poses."""
+    from needlesim.collision import check_step
+    from needlesim.kinematics import step
+
+    env.reset(seed=0)
+    scene, pose = env.unwrapped.scene, env.unwrapped.pose
+    start_pose = pose
+    inside = scene.inside_volume
+    start = time.perf_counter()
+    for n, action in enumerate(actions):
+        roll = float(action[0]) * np.pi
+        hit = check_step(scene, pose, roll).hit
+        pose = step(pose, roll)
+        if hit or n % 30 == 29 or not inside(pose.position)[0]:
+            pose = start_pose
+    return len(actions) / (time.perf_counter() - start)
+
+
+def sac_rate(scenes, n_updates: int) -> float:
+    """SB3 SAC steps per second with one gradient step each (paper's SAC settings)."""
+    import gymnasium as gym
+    from stable_baselines3 import SAC
+
+    import needlesim  # noqa: F401
+
+    env = gym.make("needlesim/NeedleSteering-v0", scenes=scenes)
+    model = SAC(
+        "MlpPolicy", env, learning_rate=3e-4, buffer_size=100_000, batch_size=256, gamma=0.99,
+        tau=0.005, learning_starts=256, policy_kwargs={"net_arch": [256, 256]}, seed=0,
+        device="cpu", verbose=0,
+    )
+    model.learn(300)  # fill past learning_starts (and warm up torch)
+    start = time.perf_counter()
+    model.learn(n_updates, reset_num_timesteps=False)
+    return n_updates / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scene", help="scene .npz (default: the default cohort's first train scene)")
+    parser.add_argument("--steps", type=int, default=10_000, help="env steps per measurement")
+    parser.add_argument("--sac-steps", type=int, default=400, help="SAC steps (with updates) to time")
+    parser.add_argument("--modes", default="paper,goal,full", help="observation modes to time")
+    args = parser.parse_args()
+
+    import gymnasium as gym
+    import torch
+
+    import needlesim  # noqa: F401
+    from needlesim.env import EnvConfig, NeedleSteeringEnv
+
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    scene, name = pick_scene(args.scene)
+    print(f"scene: {name}")
+    print(f"  shape {scene.shape}, " + ", ".join(f"{k} {len(m.faces)} triangles" for k, m in scene.meshes.items()))
+    actions = np.random.default_rng(0).uniform(-1, 1, (args.steps, 1)).astype(np.float32)
+    warm = NeedleSteeringEnv([scene], EnvConfig(observation="full"))
+    warm.reset(seed=0)
+    warm.step(actions[0])  # builds FCL objects, grids and the start region once
+    print(f"  load + first-use build: {time.perf_counter() - t0:.1f} s")
+
+    rows = []
+    for mode in args.modes.split(","):
+        env = NeedleSteeringEnv([scene], EnvConfig(observation=mode))
+        rate, episodes = env_rate(env, actions)
+        rows.append((f"NeedleSteeringEnv.step, observation={mode!r}", rate, episodes))
+    made = gym.make("needlesim/NeedleSteering-v0", scenes=[scene])
+    rate, episodes = env_rate(made, actions)
+    rows.append(("gymnasium.make(...) with TimeLimit wrappers, 'paper'", rate, episodes))
+    core = core_rate(NeedleSteeringEnv([scene]), actions)
+    sac = sac_rate([scene], args.sac_steps)
+
+    print(f"\n{'measurement':58s} {'steps/s':>10s}  episodes")
+    for label, rate, episodes in rows:
+        print(f"{label:58s} {rate:10.0f}  {episodes}")
+    print(f"{'baseline: kinematics.step + collision.check_step only':58s} {core:10.0f}")
+    print(f"{'baseline: SB3 SAC (256x256, batch 256, 1 update/step)':58s} {sac:10.1f}")
+    paper = rows[0][1]
+    print(f"\nenv ('paper') is {paper / sac:.0f}x faster than SAC consumes steps; "
+          f"target >= 5000 steps/s: {'met' if paper >= 5000 else 'NOT met'} on this run")
+
+
+if __name__ == "__main__":
+    main()
