@@ -73,7 +73,10 @@ def resolve_view(camera: str | CameraView) -> CameraView:
 
 
 def orbit_views(n: int, start: str | CameraView = "orbit", elevation: float | None = None) -> list[CameraView]:
-    """``n`` views turning a full 360 deg about the superior axis, starting at ``start``'s azimuth.
+    """``n`` views turning a full 360 deg about the superior axis, ending at ``start``'s azimuth.
+
+    The first view is one increment past ``start``, so an orbit that follows a frame
+    from ``start`` repeats no frame.
 
     The superior view is too steep to orbit; with ``elevation`` None it orbits at -20 deg.
     """
@@ -83,7 +86,7 @@ def orbit_views(n: int, start: str | CameraView = "orbit", elevation: float | No
     if elevation is None:
         elevation = view.elevation if abs(view.elevation) < 80.0 else -20.0
     return [
-        replace(view, azimuth=view.azimuth + 360.0 * i / max(int(n), 1), elevation=float(elevation))
+        replace(view, azimuth=view.azimuth + 360.0 * (i + 1) / int(n), elevation=float(elevation))
         for i in range(int(n))
     ]
 

@@ -40,7 +40,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     render.add_argument("--seed", type=int, default=0, help="seed for drawing the start point (default 0)")
     render.add_argument("--model", help="trained policy file for sac/ppo/ddpg (sets model_path)")
     render.add_argument("--planner-option", action="append", default=[], metavar="KEY=VALUE",
-                        help="planner config field, e.g. time_limit=5 (repeatable; values parsed as JSON)")
+                        help="planner config field, e.g. time_limit=5, or NAME.KEY=VALUE for one planner "
+                             "(rrt.time_limit=5, sac.model_path=sac.zip); repeatable, values parsed as JSON")
     render.add_argument("--save-plan", metavar="JSON", help="also write the --planner plan here (one planner)")
     _add_view_options(render)
     render.add_argument("--fps", type=float, default=10.0, help="video frames per second (default 10)")
@@ -91,18 +92,22 @@ def _load_scene(path: str) -> Any:
     return Scene.load(path)
 
 
-def _planner_options(args: argparse.Namespace) -> dict[str, Any]:
+def _planner_options(args: argparse.Namespace, name: str) -> dict[str, Any]:
+    """Config fields for planner ``name``: unqualified options, then ``NAME.KEY`` ones."""
     options: dict[str, Any] = {}
+    if args.model and name.lower() in ("sac", "ppo", "ddpg"):
+        options["model_path"] = args.model
     for item in args.planner_option:
         key, sep, value = item.partition("=")
         if not sep or not key:
-            raise ValueError(f"--planner-option must be KEY=VALUE, got {item!r}")
+            raise ValueError(f"--planner-option must be KEY=VALUE or NAME.KEY=VALUE, got {item!r}")
+        owner, dot, field = key.rpartition(".")
+        if dot and owner.lower() != name.lower():
+            continue
         try:
-            options[key] = json.loads(value)
+            options[field] = json.loads(value)
         except json.JSONDecodeError:
-            options[key] = value
-    if args.model:
-        options["model_path"] = args.model
+            options[field] = value
     return options
 
 
@@ -117,13 +122,9 @@ def _plan_with(scene: Any, args: argparse.Namespace) -> list[Any]:
         from needlesim.entry import sample_start_points
 
         start = sample_start_points(scene, 1, np.random.default_rng(args.seed))[0]
-    options = _planner_options(args)
     plans = []
     for name in args.planner:
-        planner_options = dict(options)
-        if name.lower() not in ("sac", "ppo", "ddpg"):
-            planner_options.pop("model_path", None)
-        plan = make_planner(name, **planner_options).plan(scene, start)
+        plan = make_planner(name, **_planner_options(args, name)).plan(scene, start)
         print(f"{name}: {plan.status}, {plan.n_steps} steps, {plan.computation_time:.2f} s "
               f"from start {np.round(start, 1).tolist()} mm")
         plans.append(plan)

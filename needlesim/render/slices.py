@@ -183,13 +183,13 @@ def slice_views(
     handles = [Patch(color=style.structure_color(name)[:3], label=name) for name in ("ventricle", "vessel", "tumor")]
     handles += [Line2D([], [], color=color[:3], lw=2.6, label=plan.planner.upper()) for plan, _, color in paths]
     figure.legend(
-        handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.0), ncol=len(handles), frameon=False,
+        handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.005), ncol=len(handles), frameon=False,
         labelcolor="white", fontsize=10,
     )
     figure.suptitle(
         title or f"Slices through ({center[0]:.0f}, {center[1]:.0f}, {center[2]:.0f}) mm", color="white", fontsize=13
     )
-    figure.tight_layout(rect=(0, 0.07, 1, 0.96))
+    figure.tight_layout(rect=(0, 0.09, 1, 0.96))
     with atomic_output(out_path) as tmp:
         figure.savefig(tmp, format="png", dpi=100, facecolor="black")
     return out_path

@@ -18,8 +18,8 @@ PLANNER_COLORS: dict[str, RGBA] = {
 """Trajectory colour of each planner in the paper's Fig. 4 (keys lower case)."""
 
 _EXTRA_COLORS: tuple[RGBA, ...] = (
-    (1.00, 0.35, 0.75, 1.0),
     (0.20, 0.95, 0.85, 1.0),
+    (1.00, 0.55, 0.55, 1.0),
     (0.95, 0.95, 0.95, 1.0),
     (0.65, 1.00, 0.30, 1.0),
 )

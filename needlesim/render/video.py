@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 from dataclasses import replace
 from pathlib import Path
@@ -54,7 +55,7 @@ def record_frames(frames: Iterable[np.ndarray], out_path: str | os.PathLike[str]
             )
         else:
             writer = imageio.get_writer(tmp, format="GIF", mode="I", duration=1000.0 / float(fps), loop=0)
-        with writer:
+        try:
             for frame in frames:
                 frame = _check_frame(frame, count, shape)
                 if shape is None:
@@ -63,6 +64,13 @@ def record_frames(frames: Iterable[np.ndarray], out_path: str | os.PathLike[str]
                         raise ValueError(f"MP4 (H.264 yuv420p) needs an even width and height, got {shape[1]}x{shape[0]}")
                 writer.append_data(frame)
                 count += 1
+        except BaseException:
+            # imageio's writer skips close() when its with-block fails; stop ffmpeg first,
+            # so the temporary file is not written after it is removed.
+            with contextlib.suppress(Exception):
+                writer.close()
+            raise
+        writer.close()
         if count == 0:
             raise ValueError(f"no frames to write to {out_path}")
     return out_path

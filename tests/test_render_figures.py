@@ -1,0 +1,119 @@
+"""The Fig. 4 comparison PNG, the MRI slice views, and the render/slices commands."""
+
+from __future__ import annotations
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+from test_render_support import small_plan, small_scene
+
+from needlesim.cli import main
+from needlesim.render import compare_plans, planner_color, slice_views
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return small_scene()
+
+
+@pytest.fixture(scope="module")
+def files(scene, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("render_cli")
+    scene_path = scene.save(folder / "scene.npz")
+    sac = small_plan(scene, 6, "sac").save_json(folder / "sac.json")
+    ppo = small_plan(scene, 7, "ppo").save_json(folder / "ppo.json")
+    return folder, scene_path, sac, ppo
+
+
+def _has_colour(image: np.ndarray, rgba, tolerance: int = 40) -> bool:
+    target = np.asarray(rgba[:3]) * 255
+    return bool((np.abs(image[..., :3].astype(int) - target).max(axis=-1) < tolerance).any())
+
+
+def test_compare_has_a_panel_per_plan_and_an_overlay(scene, tmp_path):
+    plans = [small_plan(scene, 6, "ddpg"), small_plan(scene, 7, "rrt")]
+    out = compare_plans(scene, plans, tmp_path / "fig4.png", width=160, height=120)
+    image = iio.imread(out)
+    assert image.shape[1] > 2.5 * image.shape[0]  # three panels side by side
+    for name in ("ddpg", "rrt"):
+        assert _has_colour(image, planner_color(name)), name
+    assert [p.name for p in tmp_path.iterdir()] == ["fig4.png"]
+
+
+def test_compare_refuses_no_plans_and_wrong_suffix(scene, tmp_path):
+    with pytest.raises(ValueError, match="plans is empty"):
+        compare_plans(scene, [], tmp_path / "x.png")
+    with pytest.raises(ValueError, match="must end with .png"):
+        compare_plans(scene, [small_plan(scene)], tmp_path / "x.jpg")
+
+
+def test_slices_show_labels_and_the_trajectory(scene, tmp_path):
+    plan = small_plan(scene, 6, "sac")
+    out = slice_views(scene, [plan], tmp_path / "slices.png")
+    image = iio.imread(out)
+    assert image.shape[1] > 2 * image.shape[0]
+    assert _has_colour(image, planner_color("sac"), tolerance=25)
+    for name in ("ventricle", "vessel", "tumor"):
+        assert _has_colour(image, {"ventricle": (0.2, 0.35, 0.75), "vessel": (0.6, 0.15, 0.15),
+                                   "tumor": (0.2, 0.65, 0.25)}[name], tolerance=60), name
+
+
+def test_slices_take_an_intensity_volume_of_the_scene_shape(scene, tmp_path):
+    image = np.random.default_rng(0).uniform(0, 100, scene.shape)
+    slice_views(scene, (), tmp_path / "t1.png", image=image, center=scene.landmarks["target"])
+    with pytest.raises(ValueError, match="image has shape"):
+        slice_views(scene, (), tmp_path / "bad.png", image=np.zeros((4, 4, 4)))
+    with pytest.raises(ValueError, match="center"):
+        slice_views(scene, (), tmp_path / "bad.png", center=(1.0, 2.0))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["t1.png"]
+
+
+def test_cli_renders_a_plan_video_and_a_frame(files):
+    folder, scene_path, sac, _ = files
+    video = folder / "episode.mp4"
+    assert main(["render", "--scene", str(scene_path), "--plan", str(sac), "--out", str(video),
+                 "--width", "160", "--height", "120", "--orbit-frames", "3"]) == 0
+    assert iio.imread(video).shape == (6 + 1 + 3, 120, 160, 3)
+    frame = folder / "frame.png"
+    assert main(["render", "--scene", str(scene_path), "--plan", str(sac), "--out", str(frame),
+                 "--width", "160", "--height", "120", "--camera", "anterior"]) == 0
+    assert iio.imread(frame).shape == (120, 160, 3)
+
+
+def test_cli_compares_plan_files(files):
+    folder, scene_path, sac, ppo = files
+    out = folder / "fig4.png"
+    assert main(["render", "--scene", str(scene_path), "--compare", str(sac), str(ppo), "--out", str(out),
+                 "--width", "160", "--height", "120"]) == 0
+    assert iio.imread(out).shape[1] > 2.5 * iio.imread(out).shape[0]
+
+
+def test_cli_plans_then_renders(files):
+    folder, scene_path, _, _ = files
+    out, saved = folder / "straight.mp4", folder / "straight.json"
+    start = ["--start", "24", "18", "40"]
+    assert main(["render", "--scene", str(scene_path), "--planner", "straight", *start, "--save-plan", str(saved),
+                 "--out", str(out), "--width", "96", "--height", "64", "--orbit-frames", "2"]) == 0
+    from needlesim.plan import Plan
+
+    plan = Plan.load_json(saved)
+    assert plan.planner == "straight"
+    assert iio.imread(out).shape[0] == plan.n_steps + 1 + 2
+
+
+def test_cli_slices(files):
+    folder, scene_path, sac, ppo = files
+    out = folder / "slices.png"
+    assert main(["slices", "--scene", str(scene_path), "--plan", str(sac), str(ppo), "--out", str(out)]) == 0
+    assert iio.imread(out).ndim == 3
+
+
+def test_cli_errors_name_the_problem(files, capsys):
+    folder, scene_path, sac, _ = files
+    assert main(["render", "--scene", str(scene_path), "--plan", str(sac), "--out", str(folder / "x.avi")]) == 2
+    assert "--out" in capsys.readouterr().err
+    assert main(["render", "--scene", str(folder / "missing.npz"), "--plan", str(sac), "--out", str(folder / "x.mp4")]) == 2
+    assert "missing.npz" in capsys.readouterr().err
+    assert main(["render", "--scene", str(scene_path), "--planner", "straight", "--planner-option", "oops",
+                 "--out", str(folder / "x.mp4")]) == 2
+    assert "KEY=VALUE" in capsys.readouterr().err
