@@ -14,6 +14,7 @@ import sys
 from typing import Sequence
 
 COMMAND_MODULES: tuple[str, ...] = (
+    "needlesim.anatomy.commands",
     "needlesim.commands",
     "needlesim.evaluation.commands",
     "needlesim.render.commands",
