@@ -140,9 +140,20 @@ def provenance(args: argparse.Namespace, command: str) -> dict[str, Any]:
     except (OSError, subprocess.SubprocessError):
         commit = ""
     return {"command": command, "seed": args.seed, "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
+            "machine": _cpu_model(),
             "platform": platform.platform(), "cpus": _cpus(), "python": platform.python_version(),
             "needlesim": __version__, "git_commit": commit, "numpy": numpy.__version__, "pandas": pandas.__version__}
+
+
+def _cpu_model() -> str:
+    """The CPU model name (from /proc/cpuinfo on Linux), else the platform's machine type."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text(encoding="utf-8").splitlines():
+            if line.lower().startswith("model name"):
+                return f"{line.split(':', 1)[1].strip()} ({platform.machine()})"
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def _cpus() -> int:
