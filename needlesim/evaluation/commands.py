@@ -35,7 +35,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "validate and measure each plan, and write plans.csv, starts.csv, tables, statistics, box plots "
         "and report.md into --out. Resumable: re-run the same command to continue.")
     parser.add_argument("--planners", nargs="+", default=None, metavar="NAME",
-                        help=f"planner names (default: {' '.join(DEFAULT_PLANNERS)})")
+                        help=f"planner names (default: {' '.join(DEFAULT_PLANNERS)}, skipping policies "
+                             "without a model file)")
     parser.add_argument("--scenes", nargs="+", default=None, metavar="SCENES",
                         help="'test' (default: the cohort's 68 test scenes), 'train', 'test:N' (its first N), "
                              "or scene files / folders of .npz scenes")
@@ -127,6 +128,29 @@ def scene_paths(items: list[str]) -> list[str]:
     return paths
 
 
+def command_line(args: argparse.Namespace) -> str:
+    """The ``needlesim evaluate`` command that reproduces ``args`` (flags at non-default values)."""
+    words = ["needlesim", "evaluate"]
+    for flag in ("planners", "scenes"):
+        if getattr(args, flag):
+            words += [f"--{flag}", *getattr(args, flag)]
+    for flag in ("starts_per_scene", "rrt_time_limit", "workers", "ray_address"):
+        if getattr(args, flag) is not None:
+            words += [f"--{flag.replace('_', '-')}", str(getattr(args, flag))]
+    for option in args.planner_option:
+        words += ["--planner-option", option]
+    words += ["--seed", str(args.seed)]
+    if args.side != "either":
+        words += ["--side", args.side]
+    if args.population != "success":
+        words += ["--population", args.population]
+    for flag in ("quick", "no_save_plans", "no_progress", "report_only"):
+        if getattr(args, flag):
+            words.append(f"--{flag.replace('_', '-')}")
+    words += ["--out", args.out]
+    return " ".join(shlex.quote(w) for w in words)
+
+
 def provenance(args: argparse.Namespace, command: str) -> dict[str, Any]:
     """Command, seed, machine and versions of this run."""
     import numpy
@@ -171,6 +195,40 @@ def _append_run(out: Path, record: dict[str, Any]) -> None:
     atomic_write_text(path, json.dumps({"runs": runs}, indent=1))
 
 
+def _buildable(specs: list, *, explicit: bool) -> list:
+    """Build each planner once before any work. A planner that cannot be built (e.g. a policy
+    whose model file does not exist) is an error when named in ``--planners`` and is skipped,
+    with a notice, when it came from the default list."""
+    kept = []
+    for spec in specs:
+        try:
+            spec.build()
+        except Exception as error:  # noqa: BLE001 - reported as a usage error or a notice
+            if explicit:
+                raise ValueError(f"planner {spec.name!r} cannot be built: {error}") from error
+            print(f"needlesim evaluate: skipping {spec.name}: {error}", file=sys.stderr)
+            continue
+        kept.append(spec)
+    if not kept:
+        raise ValueError("no planner can be built; name the planners with --planners")
+    return kept
+
+
+def _provenance_lines(out: Path) -> tuple[str, ...]:
+    """One line per recorded run of ``out/run.json``: command, start, machine, commit, throughput."""
+    path = out / "run.json"
+    runs = json.loads(path.read_text(encoding="utf-8")).get("runs", []) if path.exists() else []
+    lines = []
+    for number, run in enumerate(runs, start=1):
+        summary = run.get("summary", {})
+        lines.append(f"run {number} ({run.get('started_utc')}, git {run.get('git_commit') or '?'}, "
+                     f"{run.get('machine')}, {run.get('cpus')} CPUs, Python {run.get('python')}): "
+                     f"`{run.get('command')}`; {summary.get('ran', 0)} plans, "
+                     f"{summary.get('plans_per_s', 0.0):.3f} plans/s on {summary.get('backend')} with "
+                     f"{summary.get('workers')} worker(s)")
+    return tuple(lines)
+
+
 def run_evaluate(args: argparse.Namespace) -> int:
     """Handler of ``needlesim evaluate``; returns the exit code."""
     from dataclasses import asdict
@@ -180,24 +238,18 @@ def run_evaluate(args: argparse.Namespace) -> int:
     from needlesim.evaluation.runner import ResultStore, RunConfig, default_workers, make_tasks, run_tasks
 
     out = Path(args.out)
-    command = "needlesim evaluate " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if len(sys.argv) > 1 \
-        else "needlesim evaluate"
-    info = provenance(args, command)
+    info = provenance(args, command_line(args))
     names = list(args.planners or DEFAULT_PLANNERS)
     if not args.report_only:
         quick = QUICK if args.quick else {}
         scenes = args.scenes or [quick.get("scenes", "test")]
-        starts_n = args.starts_per_scene or quick.get("starts_per_scene", 10)
+        starts_n = args.starts_per_scene if args.starts_per_scene is not None else quick.get("starts_per_scene", 10)
         limit = args.rrt_time_limit if args.rrt_time_limit is not None else quick.get("rrt_time_limit")
         if starts_n < 1:
             raise ValueError(f"--starts-per-scene must be >= 1, got {starts_n}")
         workers = default_workers() if args.workers is None else args.workers
         specs = planner_specs(names, rrt_time_limit=limit, seed=args.seed, options=args.planner_option)
-        for spec in specs:  # fail fast, with the planner's own message, before any work
-            try:
-                spec.build()
-            except Exception as error:  # noqa: BLE001 - reported as a usage error
-                raise ValueError(f"planner {spec.name!r} cannot be built: {error}") from error
+        specs = _buildable(specs, explicit=args.planners is not None)
         paths = scene_paths(scenes)
         starts = load_or_draw_starts(out / "starts.csv", paths, starts_n, args.seed, side=args.side)
         tasks = make_tasks(specs, problems_from_starts(starts))
@@ -213,12 +265,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
         print(summary.describe(), flush=True)
         _append_run(out, {**info, "planners": [asdict(s) for s in specs], "scenes": len(paths),
                           "starts_per_scene": starts_n, "summary": asdict(summary)})
-        info["throughput"] = summary.describe()
     plans = ResultStore(out / "plans.csv").load()
-    lines = tuple(f"{k}: {v}" for k, v in info.items() if k in ("command", "seed", "machine", "platform", "cpus",
-                                                                  "python", "git_commit", "started_utc",
-                                                                  "throughput"))
-    written = write_outputs(plans, out, ReportConfig(population=args.population, provenance=lines))
+    written = write_outputs(plans, out, ReportConfig(population=args.population, provenance=_provenance_lines(out)))
     errors = int((plans["status"] == "error").sum())
     print(f"wrote {len(written)} files; report: {written['report_md']}"
           + (f"; {errors} plan(s) ended in an error (re-run to retry)" if errors else ""))
