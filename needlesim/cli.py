@@ -17,6 +17,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "needlesim.anatomy.commands",
     "needlesim.commands",
     "needlesim.evaluation.commands",
+    "needlesim.planners.commands",
     "needlesim.render.commands",
 )
 

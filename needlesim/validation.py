@@ -7,7 +7,9 @@ increments through :func:`needlesim.kinematics.step` and checks, in path order:
 2. every pose is the kinematics step of the one before (5 mm arcs at the plan's kappa),
    and every bevel angle is the previous one plus the roll (mod 2 pi, from 0);
 3. every swept step is free of the ventricles and vessels
-   (:func:`needlesim.collision.check_step`, exact swept capsule, needle ``radius``);
+   (:func:`needlesim.collision.check_step`, exact swept capsule against the structures'
+   surfaces, needle ``radius``), and no pose lies in an obstacle voxel (label volume; the
+   environment's rule too: ``check_step`` refuses a step that starts in one);
 4. the whole dense arc stays inside the volume;
 5. the insertion is at most ``max_insertion`` (150 mm, 30 steps);
 6. the tip ends inside the target sphere (``|tip - target| <= target_radius``).

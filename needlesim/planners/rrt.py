@@ -16,9 +16,11 @@ The problem OMPL sees:
 - **Propagator**: :func:`needlesim.kinematics.step` (5 mm at kappa 0.01, the function the
   environment uses), one call per control with duration fixed to 1
   (``setMinMaxControlDuration(1, 1)``, ``setPropagationStepSize(1)``). The propagator also
-  runs the swept-step collision check (:func:`needlesim.collision.check_step`) because
-  control planners validate motions by checking the *result* state only: a step that
-  touches an obstacle gets an out-of-range depth, which the validity checker rejects.
+  runs the swept-step collision check (:func:`needlesim.collision.check_step`, which also
+  refuses a step that starts in an obstacle voxel) and looks up the label of the step's end
+  (so a tip never stops in an obstacle voxel, as the validator requires), because control
+  planners validate motions by checking the *result* state only: a step that touches an
+  obstacle gets an out-of-range depth, which the validity checker rejects.
 - **Validity**: inside the sampling box, depth within ``max_insertion``, and the target
   still within reach (``depth + |tip - target| - radius <= max_insertion``: the tip cannot
   travel less than the straight distance), so the tree never grows where no plan can end.
@@ -58,6 +60,7 @@ from needlesim.planners.base import (
     target_problem,
     turning_gap,
 )
+from needlesim.labels import LABEL_IDS
 from needlesim.plan import Plan
 
 if TYPE_CHECKING:
@@ -209,6 +212,7 @@ class _NeedleProblem:
         self.low = tuple(float(v) for v in bounds[0])
         self.high = tuple(float(v) for v in bounds[1])
         self.collided_depth = 2.0 * config.max_insertion + 1.0
+        self.obstacle_labels = frozenset(LABEL_IDS[name] for name in scene.obstacles)
         self.propagations = 0
         self.collision_checks = 0
         self.validity_checks = 0
@@ -249,7 +253,7 @@ class _NeedleProblem:
         self.write_pose(start_state, start.position.tolist(), start.quaternion.tolist(), 0.0)
         pdef = ob.ProblemDefinition(si)
         pdef.addStartState(start_state)
-        goal = _make_goal(ob, si, self.target, config.target_radius, np.asarray(start.position), rng, self)
+        goal = _make_goal(ob, si, self.target, config.target_radius, np.asarray(start.position), rng)
         pdef.setGoal(goal)
         self.space, self.controls, self.si, self.pdef, self.goal = space, controls, si, pdef, goal
         self.projection = projection
@@ -297,7 +301,10 @@ class _NeedleProblem:
         quaternion = moved.quaternion.tolist()
         if self.in_reach(x, y, z, quaternion, depth):
             self.collision_checks += 1
-            if check_step(self.scene, pose, roll, config.step_length, config.kappa, config.needle_radius).hit:
+            if (
+                check_step(self.scene, pose, roll, config.step_length, config.kappa, config.needle_radius).hit
+                or self.scene.label_at_point((x, y, z)) in self.obstacle_labels
+            ):
                 depth = self.collided_depth
         self.write_pose(result, [x, y, z], quaternion, depth)
 
@@ -312,7 +319,6 @@ class _NeedleProblem:
         """Drop the Python callbacks OMPL holds, breaking the reference cycles through C++."""
         self.si.setStatePropagator(_inert_propagator)
         self.si.setStateValidityChecker(_inert_validity)
-        self.goal.problem = None
 
 
 def _inert_propagator(state: Any, control: Any, duration: float, result: Any) -> None:
@@ -325,16 +331,20 @@ def _inert_validity(state: Any) -> bool:
 
 
 def _make_goal(ob: Any, si: Any, target: tuple[float, float, float], radius: float,
-               start: np.ndarray, rng: np.random.Generator, problem: _NeedleProblem) -> Any:
-    """The target sphere as an OMPL ``GoalSampleableRegion`` (position-only distance)."""
+               start: np.ndarray, rng: np.random.Generator) -> Any:
+    """The target sphere as an OMPL ``GoalSampleableRegion`` (position-only distance).
+
+    The subclass is made here because ``ompl.base`` is imported lazily; it holds plain
+    values only (no reference back to the problem): OMPL keeps the goal alive from C++,
+    and a reference cycle through C++ is never collected.
+    """
 
     class SphereGoal(ob.GoalSampleableRegion):
         """Tip within ``radius`` mm of ``target``; samples uniform in the ball."""
 
-        def __init__(self) -> None:
-            super().__init__(si)
+        def __init__(self, space_information: Any) -> None:
+            super().__init__(space_information)
             self.setThreshold(radius)
-            self.problem: _NeedleProblem | None = problem
 
         def distanceGoal(self, state: Any) -> float:  # noqa: N802 (OMPL's name)
             pose = state[0]
@@ -353,7 +363,7 @@ def _make_goal(ob: Any, si: Any, target: tuple[float, float, float], radius: flo
         def maxSampleCount(self) -> int:  # noqa: N802
             return 1 << 30
 
-    return SphereGoal()
+    return SphereGoal(si)
 
 
 class OMPLPlanner:
