@@ -70,7 +70,8 @@ class PhantomConfig:
 
 def grid_affine(axes: str, shape: tuple[int, ...], voxel_mm: tuple[float, ...], centre_mm: np.ndarray) -> np.ndarray:
     """Affine of a grid with axis codes (e.g. ``"LIA"``) whose voxel ``shape / 2`` is at ``centre_mm``."""
-    if sorted(AXIS_VECTORS[c][i] != 0 and i for c in axes for i in range(3) if AXIS_VECTORS[c][i] != 0) != [0, 1, 2]:
+    if len(axes) != 3 or any(c not in AXIS_VECTORS for c in axes) or sorted(
+            int(np.flatnonzero(AXIS_VECTORS[c])[0]) for c in axes) != [0, 1, 2]:
         raise ValueError(f"axis codes {axes!r} must name each of R/L, A/P, S/I once")
     affine = np.eye(4)
     affine[:3, :3] = np.array([AXIS_VECTORS[c] for c in axes], float).T * np.asarray(voxel_mm, float)
