@@ -1,0 +1,61 @@
+"""`needlesim plan` end to end on a small saved scene."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from needlesim.cli import main
+from needlesim.planners.export import load_plan_json, load_slicer_points
+from needlesim.scene import Scene
+from needlesim.synthetic import box_labels
+
+
+@pytest.fixture(scope="module")
+def scene_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    labels = box_labels((60, 60, 100), (28, 28, 52), (33, 33, 57), 1)
+    scene = Scene.from_labels(labels, None, landmarks={"target": np.array([30.0, 30.0, 20.0])})
+    return scene.save(tmp_path_factory.mktemp("scenes") / "blocked.npz")
+
+
+@pytest.mark.parametrize("planner", ["rrt", "straight"])
+def test_plan_writes_json_and_slicer(tmp_path: Path, scene_path: Path, planner: str, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "plan.json"
+    args = ["plan", "--scene", str(scene_path), "--planner", planner, "--start", "30", "30", "90",
+            "--out", str(out), "--slicer", "--json"]
+    if planner == "rrt":
+        args += ["--time-limit", "10", "--seed", "1"]
+    code = main(args)
+    result = json.loads(capsys.readouterr().out)
+    plan = load_plan_json(out)
+    assert result["status"] == plan.status and result["n_steps"] == plan.n_steps
+    np.testing.assert_allclose(load_slicer_points(tmp_path / "plan.mrk.json"), plan.positions)
+    if planner == "rrt":
+        assert code == 0 and plan.reached_target and result["valid"]
+        assert result["metrics"]["success"] is True
+    else:  # the straight line through the box is blocked; the lattice of aim points finds none free
+        assert code == (0 if plan.reached_target else 1)
+    document = json.loads(out.read_text())
+    assert "voxel" in document and document["scene"]["path"] == str(scene_path)
+
+
+def test_text_output_and_no_plan_exit_code(scene_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code = main(["plan", "--scene", str(scene_path), "--planner", "rrt", "--start", "30", "30", "54",
+                 "--time-limit", "5"])
+    text = capsys.readouterr().out
+    assert code == 1 and "no_plan" in text and "inside the ventricle" in text
+
+
+def test_bad_input_exits_2(scene_path: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["plan", "--scene", str(tmp_path / "none.npz"), "--planner", "rrt"]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert main(["plan", "--scene", str(scene_path), "--planner", "straight", "--time-limit", "3"]) == 2
+    assert "--time-limit applies to" in capsys.readouterr().err
+    assert main(["plan", "--scene", str(scene_path), "--planner", "sac", "--model", str(tmp_path / "m.zip")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert main(["plan", "--scene", str(scene_path), "--planner", "rrt", "--slicer", str(tmp_path / "x.json")]) == 2
+    with pytest.raises(SystemExit):
+        main(["plan", "--scene", str(scene_path), "--planner", "sst"])
