@@ -96,12 +96,17 @@ def test_views_differ_and_orbit_keeps_one_distance(renderer):
     assert [v.azimuth for v in views] == pytest.approx([VIEWS["lateral"].azimuth + 45.0 * i for i in range(1, 9)])
 
 
-def test_fit_distance_keeps_every_box_corner_in_view():
-    bounds = np.array([[-80.0, -100.0, -60.0], [80.0, 100.0, 70.0]])
-    for view in orbit_views(12):
-        d = fit_distance(bounds, [view], 45.0, 4 / 3, margin=1.0)
-        tighter = fit_distance(bounds, [view], 45.0, 4 / 3, margin=0.9)
-        assert d > tighter > 0
+def test_fit_distance_keeps_every_point_in_view_and_no_more(renderer):
+    points = np.random.default_rng(0).uniform([-80, -100, -60], [80, 100, 70], size=(200, 3))
+    renderer.render(None)
+    for view in orbit_views(6, "lateral") + [VIEWS["superior"]]:
+        d = fit_distance(points, [view], renderer._fovy, 320 / 240, center=np.zeros(3), margin=1.0)
+        view = CameraView(view.azimuth, view.elevation, lookat=(0.0, 0.0, 0.0), distance=d)
+        renderer.render(None, camera=view)
+        pixels = renderer.project(points)
+        assert np.all((pixels >= -0.5) & (pixels <= np.array([320.5, 240.5])))
+        touches = np.minimum(pixels.min(axis=0), np.array([320, 240]) - pixels.max(axis=0)).min()
+        assert touches < 1.0  # some point reaches the frame's edge: the fit is tight
 
 
 def test_thin_path_keeps_ends_and_spacing():

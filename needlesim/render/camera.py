@@ -18,6 +18,7 @@ __all__ = [
     "CameraView",
     "VIEWS",
     "apply_view",
+    "box_corners",
     "fit_distance",
     "orbit_views",
     "project",
@@ -101,30 +102,43 @@ def view_axes(azimuth: float, elevation: float) -> tuple[np.ndarray, np.ndarray,
 
 
 def fit_distance(
-    bounds: np.ndarray, views: Sequence[CameraView], fovy_deg: float, aspect: float, margin: float = 1.04
+    points: np.ndarray,
+    views: Sequence[CameraView],
+    fovy_deg: float,
+    aspect: float,
+    center: Sequence[float] | None = None,
+    margin: float = 1.04,
 ) -> float:
-    """Camera distance (mm) from the box centre that keeps ``bounds`` (2, 3) whole in every view.
+    """Camera distance (mm) from ``center`` that keeps all ``points`` (N, 3) mm in every view.
 
-    Exact for the box's corners under the perspective projection; an orbit passes all
+    Exact under the perspective projection (for a box pass its 8 corners; for meshes their
+    vertices). ``center`` defaults to the points' bounding-box centre. An orbit passes all
     its views so its distance stays fixed.
     """
-    bounds = np.asarray(bounds, dtype=np.float64)
-    if bounds.shape != (2, 3) or not np.all(np.isfinite(bounds)):
-        raise ValueError(f"bounds must be a finite (2, 3) array, got shape {bounds.shape}")
-    center = bounds.mean(axis=0)
-    corners = np.array([[x, y, z] for x in bounds[:, 0] for y in bounds[:, 1] for z in bounds[:, 2]]) - center
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(points) == 0 or not np.all(np.isfinite(points)):
+        raise ValueError(f"points must be a finite non-empty (N, 3) array, got shape {points.shape}")
+    if center is None:
+        center = 0.5 * (points.min(axis=0) + points.max(axis=0))
+    offsets = points - np.asarray(center, dtype=np.float64)
     tan_v = math.tan(math.radians(fovy_deg) / 2.0)
     tan_h = tan_v * aspect
     needed = 1.0
     for view in views:
         forward, up, right = view_axes(view.azimuth, view.elevation)
-        depth = corners @ forward
+        depth = offsets @ forward
         needed = max(
             needed,
-            float(np.max(np.abs(corners @ right) / tan_h - depth)),
-            float(np.max(np.abs(corners @ up) / tan_v - depth)),
+            float(np.max(np.abs(offsets @ right) / tan_h - depth)),
+            float(np.max(np.abs(offsets @ up) / tan_v - depth)),
         )
     return margin * needed
+
+
+def box_corners(bounds: np.ndarray) -> np.ndarray:
+    """The 8 corners (8, 3) of a (2, 3) box."""
+    bounds = np.asarray(bounds, dtype=np.float64)
+    return np.array([[x, y, z] for x in bounds[:, 0] for y in bounds[:, 1] for z in bounds[:, 2]])
 
 
 def project(points: np.ndarray, gl_camera: Any, width: int, height: int) -> np.ndarray:

@@ -7,7 +7,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .camera import CameraView, apply_view, fit_distance, orbit_views, project, resolve_view
+from .camera import CameraView, apply_view, box_corners, fit_distance, orbit_views, project, resolve_view
 from .gl import context_error, import_mujoco
 from .markers import add_arrow, add_capsule_chain, add_sphere, as_path, thin_path
 from .meshes import VisualMesh, scene_meshes
@@ -87,7 +87,8 @@ class Renderer:
         self._data: Any = None
         self._gl: Any = None
         self._mj_camera: Any = None
-        self._bounds: np.ndarray | None = None
+        self._cloud: np.ndarray | None = None
+        self._center = np.zeros(3)
         self._fovy = 45.0
         self._last_camera: Any = None
 
@@ -104,18 +105,25 @@ class Renderer:
         """Triangles in the static meshes that are drawn."""
         return sum(mesh.n_faces for mesh in self.meshes)
 
-    def view_bounds(self) -> np.ndarray:
-        """The (2, 3) mm box every view frames: all drawn meshes and the target."""
-        boxes = [np.stack([m.vertices.min(axis=0), m.vertices.max(axis=0)]) for m in self.meshes if m.n_faces]
+    def frame_cloud(self) -> np.ndarray:
+        """Points (N, 3) mm every view keeps in frame: mesh vertices (at most ~20k), target, frame points."""
+        clouds = []
+        total = sum(len(m.vertices) for m in self.meshes)
+        stride = max(1, total // 20_000)
+        clouds += [np.asarray(m.vertices, dtype=np.float64)[::stride] for m in self.meshes if len(m.vertices)]
         if self.target is not None:
             r = self.style.target_radius
-            boxes.append(np.stack([self.target - r, self.target + r]))
+            clouds.append(box_corners(np.stack([self.target - r, self.target + r])))
         if self.frame_points is not None and len(self.frame_points):
-            boxes.append(np.stack([self.frame_points.min(axis=0), self.frame_points.max(axis=0)]))
-        if not boxes:
-            return np.asarray(self.scene.bounds, dtype=np.float64)
-        stacked = np.concatenate(boxes)
-        return np.stack([stacked.min(axis=0), stacked.max(axis=0)])
+            clouds.append(self.frame_points)
+        if not clouds:
+            return box_corners(np.asarray(self.scene.bounds, dtype=np.float64))
+        return np.concatenate(clouds)
+
+    def view_bounds(self) -> np.ndarray:
+        """The (2, 3) mm box around :meth:`frame_cloud`; its centre is where views look."""
+        cloud = self.frame_cloud()
+        return np.stack([cloud.min(axis=0), cloud.max(axis=0)])
 
     def _ensure(self) -> None:
         if self._gl is not None:
@@ -123,7 +131,8 @@ class Renderer:
         from .model import build_model
 
         mujoco = import_mujoco()
-        bounds = self.view_bounds()
+        cloud = self.frame_cloud()
+        bounds = np.stack([cloud.min(axis=0), cloud.max(axis=0)])
         model = build_model(self.meshes, self.style, self.width, self.height, bounds, self.target)
         data = mujoco.MjData(model)
         mujoco.mj_forward(model, data)
@@ -133,7 +142,7 @@ class Renderer:
             raise context_error(error) from error
         gl.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = int(self.style.shadows)
         gl.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 1
-        self._bounds, self._fovy = bounds, float(model.vis.global_.fovy)
+        self._cloud, self._center, self._fovy = cloud, bounds.mean(axis=0), float(model.vis.global_.fovy)
         self._mj_camera = mujoco.MjvCamera()
         self._mj_camera.type = mujoco.mjtCamera.mjCAMERA_FREE
         self._model, self._data, self._gl = model, data, gl
@@ -156,7 +165,7 @@ class Renderer:
         self._ensure()
         view = self.camera if camera is None else resolve_view(camera)
         distance = view.distance if view.distance is not None else self.fit_distance([view])
-        apply_view(self._mj_camera, view, self._bounds.mean(axis=0), distance)
+        apply_view(self._mj_camera, view, self._center, distance)
         self._gl.update_scene(self._data, self._mj_camera)
         mv_scene = self._gl.scene
         style = self.style
@@ -177,9 +186,9 @@ class Renderer:
 
     def fit_distance(self, views: Sequence[CameraView]) -> float:
         """Camera distance (mm) that shows the whole scene in each of ``views`` (before zoom)."""
-        if self._bounds is None:
+        if self._cloud is None:
             self._ensure()
-        return fit_distance(self._bounds, views, self._fovy, self.width / self.height)
+        return fit_distance(self._cloud, views, self._fovy, self.width / self.height, self._center)
 
     def orbit_views(self, n: int, start: str | CameraView | None = None) -> list[CameraView]:
         """``n`` views turning 360 deg about the superior axis at one fixed distance.

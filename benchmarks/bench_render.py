@@ -1,0 +1,120 @@
+"""Rendering speed: frames per second at 640x480 on a full-size 256^3 scene, the shipped
+settings beside baselines measured in the same run, and a 30-step episode MP4 end to end.
+
+    .venv/bin/python benchmarks/bench_render.py [--scene PATH] [--frames 15]
+
+The scene is a prepared scene file (``--scene``, e.g. a cohort subject) or, by default, a
+256^3 1 mm synthetic brain (``needlesim.synthetic.toy_labels`` with a seven-generation
+vessel tree). Rows:
+
+* shipped: meshes decimated to 100k triangles, shadows and multisampling off;
+* baselines: MuJoCo's usual look (shadows on, 4x MSAA) on the same decimated meshes, and
+  on the full-resolution meshes, and the full meshes with shadows/MSAA off.
+
+Each row builds its own renderer (set-up time: marching cubes of the brain surface,
+decimation, MjSpec compile, GL context) and then renders ``--frames`` frames of a 30-step
+(150 mm) needle from four views. Software rendering on a shared CPU: numbers vary with load.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from needlesim.kinematics import INSERTION_QUATERNION, Pose, step
+from needlesim.plan import Plan
+from needlesim.render import Renderer, RenderStyle, record_plan
+from needlesim.scene import Scene
+from needlesim.synthetic import toy_labels, vessel_tree_labels
+
+
+def synthetic_scene() -> Scene:
+    """A 256^3 1 mm brain-like scene with a dense vessel tree."""
+    labels, brain, landmarks = toy_labels(seed=0, shape=(256, 256, 256))
+    tree = vessel_tree_labels((256, 256, 256), seed=0, generations=7)
+    labels[(tree > 0) & brain & (labels == 0)] = 2
+    return Scene.from_labels(labels, None, landmarks=landmarks, masks={"brain": brain})
+
+
+def episode(scene: Scene, n_steps: int = 30) -> Plan:
+    """A 30-step plan inserted from above the target, rolling a little each step."""
+    target = scene.landmarks["target"]
+    pose = Pose(target + np.array([0.0, 0.0, 5.0 * n_steps - 3.0]), INSERTION_QUATERNION)
+    poses, rolls = [pose], []
+    rng = np.random.default_rng(0)
+    for _ in range(n_steps):
+        roll = float(rng.uniform(-0.4, 0.4))
+        pose = step(pose, roll)
+        poses.append(pose)
+        rolls.append(roll)
+    return Plan(poses=np.stack([p.as_array() for p in poses]), actions=np.cumsum(rolls), rolls=rolls,
+                target=target, planner="bench", status="max_depth")
+
+
+def measure(scene: Scene, plan: Plan, style: RenderStyle, max_triangles: int | None, frames: int,
+            width: int, height: int) -> tuple[float, float, int]:
+    """(set-up s, ms per frame, triangles) for one configuration."""
+    started = time.perf_counter()
+    renderer = Renderer(scene, width, height, "lateral", max_triangles, style=style, frame_points=plan.positions)
+    renderer.render(None)
+    setup = time.perf_counter() - started
+    points = plan.dense_points()
+    tip = plan.pose(plan.n_steps)
+    views = ("lateral", "anterior", "superior", "orbit")
+    renderer.render(points, tip=tip)  # warm the shader/texture caches
+    started = time.perf_counter()
+    for index in range(frames):
+        renderer.render(points, tip=tip, camera=views[index % len(views)])
+    per_frame = (time.perf_counter() - started) / frames * 1000.0
+    triangles = renderer.triangle_count
+    renderer.close()
+    return setup, per_frame, triangles
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scene", help="prepared scene (.npz) instead of the synthetic 256^3 volume")
+    parser.add_argument("--frames", type=int, default=15, help="frames timed per configuration (default 15)")
+    parser.add_argument("--width", type=int, default=640)
+    parser.add_argument("--height", type=int, default=480)
+    args = parser.parse_args()
+    print(f"MUJOCO_GL={os.environ.get('MUJOCO_GL', '(unset: egl chosen when headless)')}, "
+          f"{args.width}x{args.height}, {args.frames} frames per row, 30-step needle")
+    started = time.perf_counter()
+    scene = Scene.load(args.scene) if args.scene else synthetic_scene()
+    print(f"{scene} built/loaded in {time.perf_counter() - started:.1f} s")
+    plan = episode(scene)
+    fast = RenderStyle()
+    pretty = replace(fast, shadows=True, multisamples=4)
+    rows = [
+        ("shipped: 100k tris, no shadows/MSAA", fast, 100_000),
+        ("baseline: 100k tris, shadows + 4x MSAA", pretty, 100_000),
+        ("baseline: full mesh, no shadows/MSAA", fast, None),
+        ("baseline: full mesh, shadows + 4x MSAA", pretty, None),
+    ]
+    results = []
+    print(f"{'configuration':<42} {'triangles':>10} {'set-up s':>9} {'ms/frame':>9} {'fps':>7}")
+    for name, style, budget in rows:
+        setup, per_frame, triangles = measure(scene, plan, style, budget, args.frames, args.width, args.height)
+        results.append(per_frame)
+        print(f"{name:<42} {triangles:>10d} {setup:>9.2f} {per_frame:>9.1f} {1000.0 / per_frame:>7.1f}")
+    print(f"shipped vs MuJoCo defaults on the full mesh: {results[3] / results[0]:.1f}x faster per frame")
+
+    with tempfile.TemporaryDirectory() as folder:
+        out = Path(folder) / "episode.mp4"
+        started = time.perf_counter()
+        record_plan(scene, plan, out, fps=10, orbit_frames=36, width=args.width, height=args.height)
+        elapsed = time.perf_counter() - started
+        count = plan.n_steps + 1 + 36
+        print(f"30-step episode MP4 ({count} frames, {out.stat().st_size / 1e6:.1f} MB) end to end: {elapsed:.1f} s "
+              f"({count / elapsed:.1f} frames/s including set-up and H.264 encoding)")
+
+
+if __name__ == "__main__":
+    main()
