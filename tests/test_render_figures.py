@@ -117,3 +117,40 @@ def test_cli_errors_name_the_problem(files, capsys):
     assert main(["render", "--scene", str(scene_path), "--planner", "straight", "--planner-option", "oops",
                  "--out", str(folder / "x.mp4")]) == 2
     assert "KEY=VALUE" in capsys.readouterr().err
+
+
+def test_t1_on_another_grid_is_resampled_onto_the_scene(scene, tmp_path):
+    import nibabel as nib
+
+    from needlesim.render.volumes import load_volume_on_scene
+
+    # A 2 mm volume, flipped in x, whose intensity is the scene-frame x coordinate.
+    affine = np.array([[-2.0, 0, 0, 47.0], [0, 2.0, 0, 0.0], [0, 0, 2.0, 0.0], [0, 0, 0, 1]])
+    i = np.arange(24, dtype=np.float32)
+    data = np.broadcast_to((47.0 - 2.0 * i)[:, None, None], (24, 24, 24)).copy()
+    path = tmp_path / "t1.nii.gz"
+    nib.save(nib.Nifti1Image(data, affine), str(path))
+    volume = load_volume_on_scene(path, scene)
+    assert volume.shape == scene.shape
+    inside = volume[1:46, 1:46, 1:46]
+    assert np.allclose(inside, np.arange(1, 46, dtype=np.float32)[:, None, None], atol=1e-3)
+    same = tmp_path / "same.nii.gz"
+    nib.save(nib.Nifti1Image(volume, scene.affine), str(same))
+    assert np.array_equal(load_volume_on_scene(same, scene), volume)
+    with pytest.raises(FileNotFoundError, match="missing.nii"):
+        load_volume_on_scene(tmp_path / "missing.nii", scene)
+    (tmp_path / "junk.nii").write_text("not an image")
+    with pytest.raises(ValueError, match="junk.nii"):
+        load_volume_on_scene(tmp_path / "junk.nii", scene)
+
+
+def test_cli_slices_with_a_t1(files, scene):
+    import nibabel as nib
+
+    folder, scene_path, sac, _ = files
+    t1 = folder / "t1.nii.gz"
+    nib.save(nib.Nifti1Image(np.random.default_rng(1).uniform(0, 255, scene.shape).astype(np.float32), scene.affine),
+             str(t1))
+    out = folder / "slices_t1.png"
+    assert main(["slices", "--scene", str(scene_path), "--plan", str(sac), "--t1", str(t1), "--out", str(out)]) == 0
+    assert out.is_file()

@@ -55,7 +55,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     slices.add_argument("--scene", required=True, help="prepared scene file (.npz)")
     slices.add_argument("--plan", nargs="+", default=[], metavar="PLAN", help="plan JSON(s) to overlay")
     slices.add_argument("--out", required=True, help="output PNG")
-    slices.add_argument("--t1", help="intensity volume (.nii/.nii.gz/.mgz) of the scene's shape as background")
+    slices.add_argument("--t1", help="intensity volume (.nii/.nii.gz/.mgz) as background, e.g. the subject's T1; "
+                        "resampled onto the scene grid through its affine")
     slices.add_argument("--center", nargs=3, type=float, metavar=("X", "Y", "Z"),
                         help="point the slices pass through, scene mm (default: the target)")
     slices.add_argument("--slab", type=float, default=4.0, help="slab (mm) within which a path is drawn solid")
@@ -197,20 +198,9 @@ def _slices(args: argparse.Namespace) -> int:
     plans = [Plan.load_json(path) for path in args.plan]
     image = None
     if args.t1:
-        image = _load_volume(args.t1)
+        from .volumes import load_volume_on_scene
+
+        image = load_volume_on_scene(args.t1, scene)
     slice_views(scene, plans, args.out, center=args.center, image=image, slab_mm=args.slab)
     print(f"wrote {args.out}")
     return 0
-
-
-def _load_volume(path: str) -> Any:
-    import nibabel as nib
-    import numpy as np
-
-    file = Path(path)
-    if not file.is_file():
-        raise FileNotFoundError(f"--t1 file {file} does not exist")
-    try:
-        return np.asanyarray(nib.load(str(file)).dataobj, dtype=np.float32)
-    except Exception as error:  # nibabel raises ImageFileError and others
-        raise ValueError(f"--t1 file {file} is not a readable NIfTI/MGH volume: {error}") from None

@@ -70,6 +70,22 @@ def _background(scene: Any, image: np.ndarray | None) -> np.ndarray:
     return np.zeros(tuple(scene.shape), dtype=np.float32)
 
 
+def _view_box(scene: Any, paths: Sequence[np.ndarray], to_plot: Any, in_mm: bool, margin: float = 8.0) -> np.ndarray:
+    """The (2, 3) plot-coordinate box shown: the brain (else all labels, else the volume) and every path."""
+    brain = (getattr(scene, "masks", None) or {}).get("brain")
+    region = brain if brain is not None and np.any(brain) else np.asarray(scene.labels) > 0
+    if np.any(region):
+        ijk = np.array([np.flatnonzero(np.any(region, axis=tuple(a for a in range(3) if a != axis)))[[0, -1]]
+                        for axis in range(3)]).T.astype(np.float64)
+        corners = np.array([[ijk[a, 0], ijk[b, 1], ijk[c, 2]] for a in (0, 1) for b in (0, 1) for c in (0, 1)])
+    else:
+        corners = np.array([[0.0, 0.0, 0.0], np.asarray(scene.shape, dtype=np.float64) - 1.0])
+    points = [to_plot(scene.voxel_to_world(corners))] + [p for p in paths if len(p)]
+    stacked = np.concatenate(points)
+    pad = margin if in_mm else margin / float(np.mean(getattr(scene, "voxel_size", np.ones(3))))
+    return np.stack([stacked.min(axis=0) - pad, stacked.max(axis=0) + pad])
+
+
 def _is_axis_aligned(affine: np.ndarray) -> bool:
     linear = np.asarray(affine, dtype=np.float64)[:3, :3]
     return bool(np.allclose(linear, np.diag(np.diag(linear)), atol=1e-9 * max(1.0, np.abs(linear).max())))
@@ -138,7 +154,8 @@ def slice_views(
     from matplotlib.lines import Line2D
     from matplotlib.patches import Circle, Patch
 
-    figure = Figure(figsize=(15.0, 5.6), facecolor="black")
+    view_box = _view_box(scene, [to_plot(plan.positions) for plan in plans], to_plot, in_mm)
+    figure = Figure(figsize=(15.0, 6.0), facecolor="black")
     FigureCanvasAgg(figure)
     paths = [(plan, to_plot(plan.dense_points(style.points_per_step)), planner_color(plan.planner, i)) for i, plan in enumerate(plans)]
     for column, view in enumerate(SLICE_VIEWS):
@@ -163,8 +180,8 @@ def slice_views(
             t = to_plot(np.asarray(target, dtype=np.float64)[None])[0]
             axes.add_patch(Circle((t[view.horizontal], t[view.vertical]), style.target_radius, fill=False, ec="white", lw=1.0, ls=":"))
             axes.plot([t[view.horizontal]], [t[view.vertical]], "+", color="white", ms=9)
-        low_h, high_h = sorted(extent[:2])
-        low_v, high_v = sorted(extent[2:])
+        low_h, high_h = view_box[:, view.horizontal]
+        low_v, high_v = view_box[:, view.vertical]
         axes.set_xlim((high_h, low_h) if view.flip_horizontal else (low_h, high_h))
         axes.set_ylim(low_v, high_v)
         for (x, y, ha, va), letter in zip(
@@ -183,13 +200,13 @@ def slice_views(
     handles = [Patch(color=style.structure_color(name)[:3], label=name) for name in ("ventricle", "vessel", "tumor")]
     handles += [Line2D([], [], color=color[:3], lw=2.6, label=plan.planner.upper()) for plan, _, color in paths]
     figure.legend(
-        handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.005), ncol=len(handles), frameon=False,
+        handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.0), ncol=len(handles), frameon=False,
         labelcolor="white", fontsize=10,
     )
     figure.suptitle(
         title or f"Slices through ({center[0]:.0f}, {center[1]:.0f}, {center[2]:.0f}) mm", color="white", fontsize=13
     )
-    figure.tight_layout(rect=(0, 0.09, 1, 0.96))
+    figure.tight_layout(rect=(0, 0.08, 1, 0.96))
     with atomic_output(out_path) as tmp:
         figure.savefig(tmp, format="png", dpi=100, facecolor="black")
     return out_path
