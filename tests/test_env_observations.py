@@ -80,11 +80,7 @@ def test_grid_clearance_matches_the_distance_module():
     fast = grid_clearance(scene)(points)
     grid = distance.clearance(scene, points, method="grid").distance
     exact = distance.clearance(scene, points, method="exact").distance
-    # One grid of the minimum over obstacles, interpolated, is at most the minimum of the
-    # per-obstacle interpolations, and differs only where the nearest obstacle changes.
-    assert np.all(fast <= grid + 1e-4)
-    assert fast == pytest.approx(grid, abs=0.25)
-    assert np.mean(np.abs(fast - grid) < 1e-4) > 0.8
+    assert fast == pytest.approx(grid, abs=1e-5)
     assert np.all(np.abs(fast - exact) < 1.5)
 
 

@@ -59,26 +59,25 @@ def _wrap(angle: float) -> float:
 def grid_clearance(scene: Scene) -> Callable[[np.ndarray], np.ndarray]:
     """Signed clearance (mm) of (N, 3) points to the nearest obstacle, grid estimate.
 
-    The fast grid path of :mod:`needlesim.distance`: the minimum of its per-obstacle signed
-    distance grids (:func:`needlesim.distance.signed_distance_grid`), built once per scene
-    and cached on it, looked up trilinearly. Within about a voxel of the exact clearance;
-    it feeds observations and ``info["clearance"]``, never the collision decision.
+    The fast grid path of :mod:`needlesim.distance`: its per-obstacle signed distance grids
+    (:func:`needlesim.distance.signed_distance_grid`, built once per scene and cached on
+    it), looked up trilinearly, minimum over obstacles; the same values as
+    ``distance.clearance(scene, points, method="grid").distance`` without its
+    nearest-point estimate. Within about a voxel of the exact clearance; it feeds
+    observations and ``info["clearance"]``, never the collision decision.
     """
     from scipy.ndimage import map_coordinates
 
     from needlesim.distance import signed_distance_grid
 
-    def build() -> np.ndarray:
-        grids = [signed_distance_grid(scene, name) for name in scene.obstacles]
-        return np.minimum.reduce(grids) if len(grids) > 1 else grids[0]
-
-    grid = scene.cached(("needlesim.env.obstacle_sdf",), build)
+    grids = [signed_distance_grid(scene, name) for name in scene.obstacles]
     linear = scene.inverse_affine[:3, :3].T.copy()
     offset = scene.inverse_affine[:3, 3].copy()
 
     def clearance(points: np.ndarray) -> np.ndarray:
         ijk = (points @ linear + offset).T
-        return map_coordinates(grid, ijk, order=1, mode="nearest")
+        values = [map_coordinates(grid, ijk, order=1, mode="nearest") for grid in grids]
+        return values[0] if len(values) == 1 else np.minimum.reduce(values)
 
     return clearance
 
