@@ -145,17 +145,22 @@ def write_tumor(recipe: CohortRecipe, j: int, root: Path) -> Path:
     return path
 
 
-def write_phantom_subject(recipe: CohortRecipe, i: int, root: Path, template: Any) -> tuple[SubjectFiles, list[Path]]:
-    """Write subject ``i``'s phantom files and the tumor it draws (if missing)."""
+def write_phantom_subject(recipe: CohortRecipe, i: int, root: Path, template: Any,
+                          compress: bool = True) -> tuple[SubjectFiles, list[Path]]:
+    """Write subject ``i``'s phantom files and the tumor it draws (if missing).
+
+    ``compress=False`` writes ``.nii`` T1/MRA (the cache's choice: faster, deleted after use).
+    """
     from needlesim.anatomy.phantom import subject_name, write_subject
 
     ixi = raw_dirs(root)[0]
     tumor_files = tumor_paths(recipe, root)
     write_tumor(recipe, tumor_index(recipe, i), root)
     name = subject_name(i + 1)
-    files = SubjectFiles(name, ixi / f"{name}-T1.nii.gz", ixi / name / "mri" / "aparc.DKTatlas+aseg.deep.mgz", ixi / f"{name}-MRA.nii.gz")
+    ext = ".nii.gz" if compress else ".nii"
+    files = SubjectFiles(name, ixi / f"{name}-T1{ext}", ixi / name / "mri" / "aparc.DKTatlas+aseg.deep.mgz", ixi / f"{name}-MRA{ext}")
     if not all(p.is_file() for p in (files.t1, files.aseg, files.mra)):
-        files = write_subject(ixi, i + 1, (recipe.seed, i, 0), template)
+        files = write_subject(ixi, i + 1, (recipe.seed, i, 0), template, compress=compress)
     return files, tumor_files
 
 
@@ -166,7 +171,7 @@ def ensure_scene(recipe: CohortRecipe, i: int, root: Path, template: Any, keep_r
     scene = root / "scenes" / f"{subject_name(i + 1)}.npz"
     if scene.is_file():
         return scene
-    files, tumor_files = write_phantom_subject(recipe, i, root, template)
+    files, tumor_files = write_phantom_subject(recipe, i, root, template, compress=keep_raw)
     prepare_subject(files, tumor_files, (recipe.seed, i), PrepareConfig()).save(scene)
     if not keep_raw:
         for path in (files.t1, files.mra):

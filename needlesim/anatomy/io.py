@@ -71,10 +71,11 @@ def _data3d(img: Any, path: Path) -> np.ndarray:
 
 
 def read_labels(path: str | Path, what: str = "segmentation") -> tuple[np.ndarray, np.ndarray]:
-    """Read a label map as integers: (labels (X, Y, Z) int32, affine (4, 4) voxel -> RAS mm).
+    """Read a label map as integers: (labels (X, Y, Z), affine (4, 4) voxel -> RAS mm).
 
-    Labels are read from the stored integers (``np.asanyarray(img.dataobj)``), never
-    float-rounded; a float-typed file is accepted only if every value is a whole number.
+    Labels are read from the stored integers (``np.asanyarray(img.dataobj)``, keeping the
+    file's integer dtype), never float-rounded; a float-typed file is accepted only if every
+    value is a whole number (it is then returned as int32).
     """
     path = Path(path)
     img = load_image(path, what)
@@ -82,7 +83,8 @@ def read_labels(path: str | Path, what: str = "segmentation") -> tuple[np.ndarra
     if not np.issubdtype(data.dtype, np.integer):
         if not np.all(np.isfinite(data)) or not np.array_equal(data, np.round(data)):
             raise AnatomyInputError(f"{what} file {path} stores non-integer values (dtype {data.dtype}); a label map is required")
-    return data.astype(np.int32, copy=False), np.asarray(img.affine, dtype=np.float64)
+        data = data.astype(np.int32)
+    return data, np.asarray(img.affine, dtype=np.float64)
 
 
 def read_intensities(path: str | Path, what: str = "image") -> tuple[np.ndarray, np.ndarray]:
@@ -137,6 +139,19 @@ def _paste(block: np.ndarray, offset: np.ndarray, shape: tuple[int, int, int]) -
     return out
 
 
+def nonzero_box(data: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Voxel box ``(lo, hi)`` (inclusive lo, exclusive hi) of the non-zero voxels, or None."""
+    nonzero = data != 0
+    spans = []
+    for axis in range(3):
+        other = tuple(a for a in range(3) if a != axis)
+        idx = np.flatnonzero(nonzero.any(axis=other))
+        if idx.size == 0:
+            return None
+        spans.append((idx[0], idx[-1] + 1))
+    return np.array([a for a, _ in spans]), np.array([b for _, b in spans])
+
+
 def resample_to_grid(
     data: np.ndarray,
     affine: np.ndarray,
@@ -163,10 +178,10 @@ def resample_to_grid(
                 block = np.flip(block, axis=a)
                 offset[a] = shift[a] - (block.shape[a] - 1)
         return _paste(np.ascontiguousarray(block), offset, shape)
-    nz = np.argwhere(data != 0) if data.size else np.empty((0, 3))
-    if nz.shape[0] == 0:
+    box = nonzero_box(data)
+    if box is None:
         return np.zeros(shape, dtype=data.dtype if order == 0 else np.float32)
-    lo, hi = nz.min(axis=0) - 1, nz.max(axis=0) + 1
+    lo, hi = box[0] - 1, box[1]
     corners = np.array([[x, y, z, 1.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
     tcorners = (M @ corners.T).T[:, :3]
     tlo = np.clip(np.floor(tcorners.min(axis=0)).astype(int) - 1, 0, np.asarray(shape))
@@ -190,11 +205,15 @@ def scale_to_uint8(data: np.ndarray, what: str = "image") -> np.ndarray:
     lo, hi = float(np.min(data)), float(np.max(data))
     if hi <= lo:
         raise AnatomyInputError(f"{what} is constant ({lo}); nothing to scale to 0-255")
-    return np.rint((data - lo) * (255.0 / (hi - lo))).clip(0, 255).astype(np.uint8)
+    scaled = np.subtract(data, lo, dtype=np.float32)
+    scaled *= np.float32(255.0 / (hi - lo))
+    np.rint(scaled, out=scaled)
+    np.clip(scaled, 0, 255, out=scaled)
+    return scaled.astype(np.uint8)
 
 
 def conform_labels(path: str | Path, target_affine: np.ndarray | None = None, what: str = "segmentation") -> tuple[np.ndarray, np.ndarray]:
-    """Read and conform a label map: (int32 (256, 256, 256) RAS labels, conformed affine).
+    """Read and conform a label map: (integer (256, 256, 256) RAS labels, conformed affine).
 
     ``target_affine`` resamples onto an existing conformed grid (e.g. the T1's); by default
     the label map's own conformed grid is used.

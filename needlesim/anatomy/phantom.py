@@ -118,8 +118,13 @@ def subject_name(index: int) -> str:
 
 
 def write_subject(out_dir: str | Path, index: int, seed: int | tuple[int, ...], template: Template,
-                  config: PhantomConfig = PhantomConfig()) -> SubjectFiles:
-    """Write one synthetic subject's T1, FastSurfer segmentation and MRA under ``out_dir``."""
+                  config: PhantomConfig = PhantomConfig(), compress: bool = True) -> SubjectFiles:
+    """Write one synthetic subject's T1, FastSurfer segmentation and MRA under ``out_dir``.
+
+    The template is warped once onto FastSurfer's conformed grid (1 mm, ``LIA``), which gives
+    the segmentation; the T1 is resampled from there (trilinear) onto its IXI-like grid.
+    ``compress=False`` writes ``.nii`` instead of ``.nii.gz`` (faster, for caches).
+    """
     out_dir = Path(out_dir)
     rng = np.random.default_rng(seed)
     t_aff = template.affine
@@ -128,36 +133,43 @@ def write_subject(out_dir: str | Path, index: int, seed: int | tuple[int, ...], 
     warp = random_warp(rng, (lo_mm - 10, hi_mm + 10), config.warp)
     centre = _brain_centre_world(warp) + 2.0 * rng.standard_normal(3)
     name = subject_name(index)
+    ext = ".nii.gz" if compress else ".nii"
 
     t1_aff = grid_affine(config.t1_axes, config.t1_shape, config.t1_voxel_mm, centre)
-    (t1,) = sample_template(warp, [(template.t1, 1)], t_aff, t1_aff, config.t1_shape)
+    c_ras = t1_aff[:3, :3] @ (np.asarray(config.t1_shape) / 2.0) + t1_aff[:3, 3]
+    fs_aff = grid_affine("LIA", (256, 256, 256), (1.0, 1.0, 1.0), c_ras)
+    t1_fs, aseg = sample_template(warp, [(template.t1, 1), (template.aseg, 0)], t_aff, fs_aff, (256, 256, 256))
+    aseg_path = save_image(aseg.astype(np.uint8), fs_aff, out_dir / name / "mri" / "aparc.DKTatlas+aseg.deep.mgz")
+
+    t1 = resample_to_grid(t1_fs, fs_aff, t1_aff, config.t1_shape, order=1)
+    del t1_fs
     inside = t1 > 0.5
     noise = config.t1_noise * 200.0 * rng.standard_normal(int(inside.sum())).astype(np.float32)
     t1 *= _bias_field(rng, t1.shape)
     t1[inside] = np.maximum(t1[inside] + noise, 1.0)
     t1[~inside] = 0.0
-    t1_path = save_image(np.rint(t1 * 4.0).astype(np.int16), t1_aff, out_dir / f"{name}-T1.nii.gz")
+    t1_path = save_image(np.rint(t1 * 4.0).astype(np.int16), t1_aff, out_dir / f"{name}-T1{ext}")
 
-    fs_aff = grid_affine("LIA", (256, 256, 256), (1.0, 1.0, 1.0), t1_aff[:3, :3] @ (np.asarray(config.t1_shape) / 2.0) + t1_aff[:3, 3])
-    (aseg,) = sample_template(warp, [(template.aseg, 0)], t_aff, fs_aff, (256, 256, 256))
-    aseg_path = save_image(aseg.astype(np.uint8), fs_aff, out_dir / name / "mri" / "aparc.DKTatlas+aseg.deep.mgz")
-
-    mra_true = grid_affine(config.mra_axes, config.mra_shape, config.mra_voxel_mm, fs_aff[:3, 3] + fs_aff[:3, :3] @ np.full(3, 128.0))
+    mra_true = grid_affine(config.mra_axes, config.mra_shape, config.mra_voxel_mm, c_ras)
     brain = resample_to_grid((aseg > 0).astype(np.uint8), fs_aff, mra_true, config.mra_shape, order=0)
     tree = grow_vessel_tree(template, rng, config.vessels)
     inv = np.linalg.inv(mra_true)
     to_vox = lambda pts: _affine_apply(inv, warp.to_world(pts))  # noqa: E731
     bright = np.where(tree.kind == 1, config.vein_brightness, 1.0)
-    vessels = render_tubes(to_vox(tree.starts), to_vox(tree.ends), tree.radii, bright, config.mra_shape,
-                           float(np.mean(config.mra_voxel_mm)))
-    signal = np.maximum(vessels, config.mra_tissue * brain.astype(np.float32))
-    sigma = config.mra_noise
-    real = signal + sigma * rng.standard_normal(signal.shape, dtype=np.float32)
-    imag = sigma * rng.standard_normal(signal.shape, dtype=np.float32)
-    mra = np.sqrt(real * real + imag * imag)
+    signal = render_tubes(to_vox(tree.starts), to_vox(tree.ends), tree.radii, bright, config.mra_shape,
+                          float(np.mean(config.mra_voxel_mm)))
+    np.maximum(signal, np.float32(config.mra_tissue) * brain, out=signal)
+    sigma = np.float32(config.mra_noise)
+    real = rng.standard_normal(signal.shape, dtype=np.float32)
+    real *= sigma
+    real += signal
+    imag = rng.standard_normal(signal.shape, dtype=np.float32)
+    imag *= sigma
+    mra = np.hypot(real, imag)
+    mra *= np.float32(1000.0)
     mra_stored = mra_true.copy()
     mra_stored[:3, 3] += config.mra_origin_shift_mm * rng.standard_normal(3)
-    mra_path = save_image(np.rint(mra * 1000.0).astype(np.int16), mra_stored, out_dir / f"{name}-MRA.nii.gz")
+    mra_path = save_image(np.rint(mra).astype(np.int16), mra_stored, out_dir / f"{name}-MRA{ext}")
     return SubjectFiles(name, t1_path, aseg_path, mra_path)
 
 

@@ -124,7 +124,7 @@ def prepare_subject(
             "tries": placement.tries,
         },
         "brainstem_centroid_voxel": [float(v) for v in seg.brainstem_centroid_voxel],
-        "label_counts": {str(k): int(v) for k, v in zip(*np.unique(labels, return_counts=True))},
+        "label_counts": {str(k): int(v) for k, v in enumerate(np.bincount(labels.ravel(), minlength=4))},
     }
     return LabelVolume(labels, t1_affine, seg.brain, landmarks, metadata)
 

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from needlesim.anatomy.io import AnatomyInputError, conform_labels
+from needlesim.anatomy.io import AnatomyInputError, conform_labels, nonzero_box
 
 NECROTIC_CORE, EDEMA, ENHANCING = 1, 2, 4
 """BraTS 2020 label ids."""
@@ -80,9 +80,12 @@ class Placement:
 
 
 def conform_tumor(path: str | Path) -> np.ndarray:
-    """Step 1: the BraTS label map conformed to 256^3 at 1 mm, RAS (int32, labels intact)."""
+    """Step 1: the BraTS label map conformed to 256^3 at 1 mm, RAS (integers, labels intact)."""
     labels, _ = conform_labels(path, what="BraTS tumor segmentation")
-    present = set(np.unique(labels).tolist()) - {0}
+    box = nonzero_box(labels)
+    if box is None:
+        raise AnatomyInputError(f"BraTS tumor segmentation {path} is empty (all labels 0)")
+    present = set(np.unique(labels[tuple(slice(a, b) for a, b in zip(*box))]).tolist()) - {0}
     unknown = present - {NECROTIC_CORE, EDEMA, ENHANCING}
     if unknown:
         raise AnatomyInputError(f"BraTS tumor segmentation {path} holds labels {sorted(unknown)}; BraTS 2020 uses 1, 2 and 4")
@@ -165,10 +168,9 @@ def find_placement(
     Raises:
         AnatomyInputError: naming the subject and the tumor file after ``config.max_tries``.
     """
-    idx = np.argwhere(binary_t1)
-    if idx.shape[0] == 0:
+    box = nonzero_box(binary_t1)
+    if box is None:
         raise AnatomyInputError(f"{subject}: the T1 is empty (no voxel > 0), no tumor can be placed")
-    box = (idx.min(axis=0), idx.max(axis=0) + 1)
     n_enh = int(tumor.enhancing.sum())
     for attempt in range(1, config.max_tries + 1):
         corner = propose_offset(tumor, brainstem_centroid_voxel, box, rng)

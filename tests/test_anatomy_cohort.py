@@ -1,0 +1,117 @@
+"""The synthetic cohort: recipe, phantom plausibility, determinism and cache."""
+from __future__ import annotations
+
+import json
+
+import nibabel as nib
+import numpy as np
+import pytest
+
+from needlesim.anatomy.cohort import (
+    CohortRecipe, cohort_dir, cohort_scene_paths, cohort_split, label_checksum, load_recipe, selected_indices,
+)
+from needlesim.anatomy.phantom import tumor_labels, write_subject
+from needlesim.anatomy.template import load_template
+from needlesim.anatomy.vesseltree import grow_vessel_tree
+from needlesim.labels import TUMOR, VENTRICLE, VESSEL
+from needlesim.scene import Scene
+
+SMALL = CohortRecipe(name="test", seed=11, n_subjects=3, n_train=1, n_tumors=2)
+
+
+def test_shipped_recipe_is_the_papers_88_20_68():
+    recipe = load_recipe()
+    assert (recipe.n_subjects, recipe.n_train) == (88, 20)
+    split = cohort_split(recipe)
+    assert list(split.values()).count("train") == 20 and list(split.values()).count("test") == 68
+    assert len(selected_indices(recipe, "test")) == 68 and selected_indices(recipe, "all", limit=5) == [0, 1, 2, 3, 4]
+    with pytest.raises(ValueError, match="split"):
+        selected_indices(recipe, "validation")
+
+
+def test_template_structures_present():
+    t = load_template()
+    ids = set(np.unique(t.aseg).tolist())
+    assert {4, 43, 14, 15, 16, 2, 41, 3, 42} <= ids
+    assert "Copyright" in t.notice and "McConnell" in t.notice
+
+
+def test_tumor_phantom_is_nested_and_varied():
+    a = tumor_labels(np.random.default_rng(1))
+    b = tumor_labels(np.random.default_rng(2))
+    assert a.shape == (240, 240, 155)
+    assert set(np.unique(a).tolist()) == {0, 1, 2, 4}
+    assert (a == 4).sum() != (b == 4).sum()
+    assert np.array_equal(a, tumor_labels(np.random.default_rng(1)))
+
+
+def test_vessel_tree_radii_and_determinism():
+    t = load_template()
+    tree = grow_vessel_tree(t, np.random.default_rng(3))
+    assert 0.45 <= tree.radii.min() and tree.radii.max() <= 2.6
+    superficial = tree.starts[(np.abs(tree.starts[:, 0]) < 30) & (tree.starts[:, 2] > 55)]
+    assert len(superficial) > 20  # vessels over the superior surface near the midline (entry region)
+    again = grow_vessel_tree(t, np.random.default_rng(3))
+    assert np.array_equal(tree.starts, again.starts)
+
+
+@pytest.fixture(scope="module")
+def first_scene(tmp_path_factory):
+    root = tmp_path_factory.mktemp("cache")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("NEEDLESIM_DATA", str(root))
+        (path,) = cohort_scene_paths("train", limit=1, progress=False, recipe=SMALL, keep_raw=True)
+    return root, path
+
+
+def test_cohort_scene_is_plausible(first_scene):
+    _, path = first_scene
+    scene = Scene.load(path)
+    labels = scene.labels
+    assert scene.shape == (256, 256, 256)
+    assert {VENTRICLE, VESSEL, TUMOR} <= set(np.unique(labels).tolist())
+    brain = scene.masks["brain"]
+    tumor = labels == TUMOR
+    assert (tumor & brain).sum() > 0.9 * tumor.sum()
+    bs = scene.landmarks["brainstem_centroid"]
+    lowest = scene.voxel_to_world(np.argwhere(tumor))[:, 2].min()
+    assert lowest > bs[2]
+    assert len(scene.meshes["vessel"].faces) < 300_000
+    # vessels near the superior brain surface within 50 mm of the midline, above the brain-stem
+    vessel_xyz = scene.voxel_to_world(np.argwhere(labels == VESSEL))
+    top = scene.voxel_to_world(np.argwhere(brain))[:, 2].max()
+    near_top = vessel_xyz[(vessel_xyz[:, 2] > top - 20) & (np.abs(vessel_xyz[:, 0] - bs[0]) < 50)]
+    assert len(near_top) > 100
+    assert scene.metadata["sources"]["t1"].endswith("-T1.nii.gz")
+    assert scene.metadata["sources"]["aseg"] == "aparc.DKTatlas+aseg.deep.mgz"
+
+
+def test_cohort_cache_is_reused(first_scene, monkeypatch):
+    root, path = first_scene
+    monkeypatch.setenv("NEEDLESIM_DATA", str(root))
+    mtime = path.stat().st_mtime_ns
+    assert cohort_scene_paths("train", limit=1, progress=False, recipe=SMALL) == [path]
+    assert path.stat().st_mtime_ns == mtime  # reused, not regenerated
+    index = json.loads((path.parent / "index.json").read_text())
+    assert [e["prepared"] for e in index["subjects"]].count(True) == 1
+    assert label_checksum(path) == label_checksum(path)
+
+
+def test_phantom_files_are_deterministic(first_scene, tmp_path):
+    """Same recipe seed -> byte-identical phantom volumes (prepare's determinism is tested on
+    the toy subject in test_anatomy_pipeline)."""
+    root, path = first_scene
+    i = selected_indices(SMALL, "train")[0]
+    again = write_subject(tmp_path, i + 1, (SMALL.seed, i, 0), load_template(), compress=False)
+    kept = cohort_dir_for(root) / "raw" / "IXI"
+    for new, old in ((again.t1, kept / f"{again.subject}-T1.nii.gz"), (again.aseg, kept / again.subject / "mri" / again.aseg.name),
+                     (again.mra, kept / f"{again.subject}-MRA.nii.gz")):
+        a, b = nib.load(str(new)), nib.load(str(old))
+        assert np.array_equal(np.asanyarray(a.dataobj), np.asanyarray(b.dataobj)), new.name
+        assert np.array_equal(a.affine, b.affine)
+
+
+def cohort_dir_for(root):
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("NEEDLESIM_DATA", str(root))
+        return cohort_dir(SMALL)
