@@ -177,7 +177,15 @@ class NeedleSteeringEnv(gym.Env):
         """Scene ``index`` of the cohort (loaded on first use, then reused)."""
         return self._scene_context(index).scene
 
+    def _index(self, index: Any, name: str = "scene index") -> int:
+        """``index`` as an int in [0, n_scenes), or a ValueError naming ``name``."""
+        if isinstance(index, (bool, float, np.floating)) or not isinstance(index, (int, np.integer)) \
+                or not 0 <= int(index) < self.n_scenes:
+            raise ValueError(f"{name} must be an int in [0, {self.n_scenes}), got {index!r}")
+        return int(index)
+
     def _scene_context(self, index: int) -> _SceneContext:
+        index = self._index(index)
         context = self._contexts.get(index)
         if context is not None:
             return context
@@ -245,12 +253,10 @@ class NeedleSteeringEnv(gym.Env):
         unknown = sorted(set(options) - set(_RESET_OPTIONS))
         if unknown:
             raise ValueError(f"unknown reset options {unknown}; known: {list(_RESET_OPTIONS)}")
-        index = options.get("scene")
-        if index is None:
+        if options.get("scene") is None:
             index = int(self.np_random.integers(self.n_scenes))
-        elif isinstance(index, (bool, float)) or int(index) != index or not 0 <= int(index) < self.n_scenes:
-            raise ValueError(f"options['scene'] must be an int in [0, {self.n_scenes}), got {index!r}")
-        index = int(index)
+        else:
+            index = self._index(options["scene"], "options['scene']")
         context = self._scene_context(index)
         start = options.get("start")
         if start is None:
