@@ -425,6 +425,7 @@ class OMPLPlanner:
                 path = problem.pdef.getSolutionPath() if problem.pdef.hasSolution() else None
                 states = [] if path is None else [_state_array(s) for s in path.getStates()]
                 rolls = [] if path is None else [float(c[0]) for c in path.getControls()]
+                path_length = 0.0 if path is None else float(path.length())
             finally:
                 problem.release()
         elapsed = time.perf_counter() - began
@@ -433,6 +434,7 @@ class OMPLPlanner:
             "time_limit": config.time_limit, "solve_time": solve_time,
             "propagations": problem.propagations, "collision_checks": problem.collision_checks,
             "validity_checks": problem.validity_checks,
+            "ompl_path_length": path_length,  # sum of control durations (steps), not mm
             "sampling_bounds": bounds.tolist(), "needle_radius": config.needle_radius,
         }
         if not states:
