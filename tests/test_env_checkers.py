@@ -79,7 +79,7 @@ def test_her_replay_buffer_trains(toy_path):
         env.compute_reward(np.zeros((2, 3)), np.zeros((2, 3)), np.array([{}, {}]))
 
 
-def _make(path: str, seed_offset: int = 0) -> NeedleSteeringEnv:
+def _make(path: str) -> NeedleSteeringEnv:
     return NeedleSteeringEnv(path, EnvConfig(observation="goal"))
 
 
