@@ -83,3 +83,13 @@ def test_record_video_wrapper_writes_an_episode(tmp_path):
     frames = iio.imread(videos[0])
     assert frames.shape[1:] == (120, 160, 3)
     assert frames.shape[0] == steps + 1
+
+
+def test_outputs_get_the_usual_permissions(tmp_path):
+    import os
+    import stat
+
+    out = record_frames([np.zeros((16, 16, 3), dtype=np.uint8)] * 2, tmp_path / "v.mp4")
+    umask = os.umask(0)
+    os.umask(umask)
+    assert stat.S_IMODE(out.stat().st_mode) == 0o666 & ~umask

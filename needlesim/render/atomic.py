@@ -4,11 +4,23 @@ from __future__ import annotations
 
 import contextlib
 import os
-import tempfile
+import secrets
 from pathlib import Path
 from typing import Iterator
 
 __all__ = ["atomic_output"]
+
+
+def _reserve(out_path: Path) -> Path:
+    """Create an empty, unique temporary sibling with the usual umask permissions (not mkstemp's 0600)."""
+    for _ in range(100):
+        candidate = out_path.with_name(f".{out_path.stem}.{secrets.token_hex(4)}.tmp{out_path.suffix}")
+        try:
+            os.close(os.open(candidate, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666))
+        except FileExistsError:
+            continue
+        return candidate
+    raise FileExistsError(f"could not reserve a temporary file beside {out_path}")
 
 
 @contextlib.contextmanager
@@ -22,9 +34,7 @@ def atomic_output(out_path: str | os.PathLike[str]) -> Iterator[Path]:
     if out_path.exists() and out_path.is_dir():
         raise IsADirectoryError(f"output path {out_path} is a directory, expected a file name")
     out_path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out_path.stem}.", suffix=f".tmp{out_path.suffix}", dir=out_path.parent)
-    os.close(fd)
-    tmp_path = Path(tmp)
+    tmp_path = _reserve(out_path)
     try:
         yield tmp_path
         if not tmp_path.is_file() or tmp_path.stat().st_size == 0:
