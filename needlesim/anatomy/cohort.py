@@ -250,7 +250,15 @@ def verify_checksums(paths: list[Path], recipe: CohortRecipe | None = None) -> d
 
 
 def write_checksums(paths: list[Path], recipe: CohortRecipe | None = None) -> Path:
-    """Record the label checksums of ``paths`` in ``scenes/cohort_checksums.json``."""
+    """Record the label checksums of ``paths`` in ``scenes/cohort_checksums.json`` (merged with
+    those already recorded for the same recipe hash)."""
     recipe = recipe if recipe is not None else load_recipe()
-    content = {"recipe_hash": recipe_hash(recipe), "labels_sha256": {p.stem: label_checksum(p) for p in paths}}
+    digest = recipe_hash(recipe)
+    recorded: dict[str, str] = {}
+    if checksums_path().is_file():
+        old = json.loads(checksums_path().read_text())
+        if old.get("recipe_hash") == digest:
+            recorded = dict(old.get("labels_sha256", {}))
+    recorded.update({p.stem: label_checksum(p) for p in paths})
+    content = {"recipe_hash": digest, "labels_sha256": dict(sorted(recorded.items()))}
     return write_json_atomic(checksums_path(), content)

@@ -29,7 +29,7 @@ from needlesim.anatomy.io import AnatomyInputError, resample_to_grid
 from needlesim.anatomy.prepare import SubjectFiles
 from needlesim.anatomy.template import Template
 from needlesim.anatomy.vesseltree import VesselTreeConfig, grow_vessel_tree, render_tubes
-from needlesim.anatomy.warp import Warp, WarpConfig, _affine_apply, random_warp, sample_template, upsample_linear
+from needlesim.anatomy.warp import Warp, WarpConfig, _affine_apply, random_warp, sample_template
 
 BRATS_SHAPE = (240, 240, 155)
 BRATS_AFFINE = np.array([[-1.0, 0, 0, 0], [0, -1.0, 0, 239.0], [0, 0, 1.0, 0], [0, 0, 0, 1]])
@@ -101,11 +101,12 @@ def save_image(data: np.ndarray, affine: np.ndarray, path: Path) -> Path:
     return path
 
 
-def _bias_field(rng: np.random.Generator, shape: tuple[int, ...], strength: float = 0.08) -> np.ndarray:
-    """Smooth multiplicative field 1 + strength * (trilinear 4^3 random), float32 ``shape``."""
-    stride = int(np.ceil(max(shape) / 3.0))
-    coarse = rng.standard_normal((4, 4, 4)).astype(np.float32)
-    return (1.0 + strength * upsample_linear(coarse, stride, shape)).astype(np.float32)
+def _bias_field(rng: np.random.Generator, voxels: np.ndarray, shape: tuple[int, ...], strength: float = 0.08) -> np.ndarray:
+    """Smooth multiplicative intensity field at ``voxels`` (N, 3) of a grid of ``shape``:
+    1 + strength x (trilinear interpolation of 4^3 random values spanning the grid), float32 (N,)."""
+    coarse = rng.standard_normal((4, 4, 4))
+    coords = voxels.T * (3.0 / np.maximum(np.asarray(shape, float)[:, None] - 1.0, 1.0))
+    return (1.0 + strength * ndimage.map_coordinates(coarse, coords, order=1, mode="nearest")).astype(np.float32)
 
 
 def _brain_centre_world(warp: Warp) -> np.ndarray:
@@ -121,8 +122,8 @@ def write_subject(out_dir: str | Path, index: int, seed: int | tuple[int, ...], 
                   config: PhantomConfig = PhantomConfig(), compress: bool = True) -> SubjectFiles:
     """Write one synthetic subject's T1, FastSurfer segmentation and MRA under ``out_dir``.
 
-    The template is warped once onto FastSurfer's conformed grid (1 mm, ``LIA``), which gives
-    the segmentation; the T1 is resampled from there (trilinear) onto its IXI-like grid.
+    The template is warped onto FastSurfer's conformed grid (1 mm, ``LIA``) for the
+    segmentation and onto the IXI-like grid for the T1 (trilinear).
     ``compress=False`` writes ``.nii`` instead of ``.nii.gz`` (faster, for caches).
     """
     out_dir = Path(out_dir)
@@ -138,15 +139,16 @@ def write_subject(out_dir: str | Path, index: int, seed: int | tuple[int, ...], 
     t1_aff = grid_affine(config.t1_axes, config.t1_shape, config.t1_voxel_mm, centre)
     c_ras = t1_aff[:3, :3] @ (np.asarray(config.t1_shape) / 2.0) + t1_aff[:3, 3]
     fs_aff = grid_affine("LIA", (256, 256, 256), (1.0, 1.0, 1.0), c_ras)
-    t1_fs, aseg = sample_template(warp, [(template.t1, 1), (template.aseg, 0)], t_aff, fs_aff, (256, 256, 256))
-    aseg_path = save_image(aseg.astype(np.uint8), fs_aff, out_dir / name / "mri" / "aparc.DKTatlas+aseg.deep.mgz")
+    depth = template.signed_depth
+    (aseg,) = sample_template(warp, [(template.aseg, 0)], t_aff, fs_aff, (256, 256, 256), depth)
+    aseg_path = save_image(aseg, fs_aff, out_dir / name / "mri" / "aparc.DKTatlas+aseg.deep.mgz")
 
-    t1 = resample_to_grid(t1_fs, fs_aff, t1_aff, config.t1_shape, order=1)
-    del t1_fs
+    (t1,) = sample_template(warp, [(template.t1, 1)], t_aff, t1_aff, config.t1_shape, depth)
     inside = t1 > 0.5
-    noise = config.t1_noise * 200.0 * rng.standard_normal(int(inside.sum())).astype(np.float32)
-    t1 *= _bias_field(rng, t1.shape)
-    t1[inside] = np.maximum(t1[inside] + noise, 1.0)
+    idx = np.nonzero(inside)
+    bias = _bias_field(rng, np.stack(idx, axis=1), config.t1_shape)
+    noise = config.t1_noise * 200.0 * rng.standard_normal(idx[0].size).astype(np.float32)
+    t1[idx] = np.maximum(t1[idx] * bias + noise, 1.0)
     t1[~inside] = 0.0
     t1_path = save_image(np.rint(t1 * 4.0).astype(np.int16), t1_aff, out_dir / f"{name}-T1{ext}")
 

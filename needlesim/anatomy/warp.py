@@ -142,15 +142,35 @@ def template_coordinates(warp: Warp, template_affine: np.ndarray, grid_affine: n
     return coords
 
 
+def support_box(warp: Warp, template_affine: np.ndarray, grid_affine: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                support_depth: np.ndarray, margin_mm: float = 6.0, stride: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """Shrink the box [lo, hi) to the voxels whose template point lies within ``margin_mm``
+    of the support (``support_depth`` > -margin, signed depth in mm), probed every ``stride``."""
+    axes = [np.arange(a, b, stride, dtype=np.float64) for a, b in zip(lo, hi)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    tvox = _affine_apply(np.linalg.inv(template_affine), warp.to_template(_affine_apply(grid_affine, grid)))
+    depth = ndimage.map_coordinates(support_depth, tvox.T, order=1, mode="constant", cval=-1e3)
+    inside = grid[depth > -margin_mm]
+    if inside.shape[0] == 0:
+        return lo, lo
+    new_lo = np.maximum(inside.min(axis=0).astype(int) - stride, lo)
+    new_hi = np.minimum(inside.max(axis=0).astype(int) + stride + 1, hi)
+    return new_lo, new_hi
+
+
 def sample_template(warp: Warp, volumes: list[tuple[np.ndarray, int]], template_affine: np.ndarray,
-                    grid_affine: np.ndarray, grid_shape: tuple[int, int, int]) -> list[np.ndarray]:
+                    grid_affine: np.ndarray, grid_shape: tuple[int, int, int],
+                    support_depth: np.ndarray | None = None) -> list[np.ndarray]:
     """Sample template arrays (each with its interpolation order) onto an output grid.
 
     Returns arrays of ``grid_shape``: float32 for order 1, the input dtype for order 0; zero
-    outside the template. Only the box of output voxels that can reach the template is computed.
+    outside the template. Only the box of output voxels that can reach the template (and,
+    given ``support_depth``, lies within a few mm of the template's support) is computed.
     """
     shape0 = volumes[0][0].shape
     lo, hi = template_box_on_grid(warp, template_affine, shape0, grid_affine, grid_shape)
+    if support_depth is not None and np.all(hi > lo):
+        lo, hi = support_box(warp, template_affine, grid_affine, lo, hi, support_depth)
     outs = [np.zeros(grid_shape, dtype=(v.dtype if order == 0 else np.float32)) for v, order in volumes]
     if np.any(hi <= lo):
         return outs
