@@ -45,7 +45,7 @@ class CohortRecipe:
     """
 
     name: str = "needlesim-synthetic-88"
-    generator_version: int = 1
+    generator_version: int = 2
     seed: int = 20230511
     n_subjects: int = 88
     n_train: int = 20
