@@ -85,7 +85,8 @@ def main() -> None:
     parser.add_argument("--height", type=int, default=480)
     args = parser.parse_args()
     print(f"MUJOCO_GL={os.environ.get('MUJOCO_GL', '(unset: egl chosen when headless)')}, "
-          f"{args.width}x{args.height}, {args.frames} frames per row, 30-step needle")
+          f"{args.width}x{args.height}, {args.frames} frames per row, 30-step needle, "
+          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     started = time.perf_counter()
     scene = Scene.load(args.scene) if args.scene else synthetic_scene()
     print(f"{scene} built/loaded in {time.perf_counter() - started:.1f} s")
@@ -104,7 +105,8 @@ def main() -> None:
         setup, per_frame, triangles = measure(scene, plan, style, budget, args.frames, args.width, args.height)
         results.append(per_frame)
         print(f"{name:<42} {triangles:>10d} {setup:>9.2f} {per_frame:>9.1f} {1000.0 / per_frame:>7.1f}")
-    print(f"shipped vs MuJoCo defaults on the full mesh: {results[3] / results[0]:.1f}x faster per frame")
+    print(f"shipped vs MuJoCo defaults on the full mesh: {results[3] / results[0]:.1f}x faster per frame "
+          f"(load average now {os.getloadavg()[0]:.1f})")
 
     with tempfile.TemporaryDirectory() as folder:
         out = Path(folder) / "episode.mp4"
