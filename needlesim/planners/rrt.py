@@ -270,9 +270,19 @@ class _NeedleProblem:
 
     @staticmethod
     def read_pose(state: Any) -> Pose:
+        """The Pose of a tree state without re-validating it.
+
+        Every state the propagator starts from holds values written by this class: the
+        validated start pose, or a pose :func:`needlesim.kinematics.step` computed (OMPL
+        copies them bit for bit). ``Pose._trusted`` is kinematics' unchecked constructor for
+        exactly such values; the checked ``Pose(...)`` costs 3-5 times the step itself.
+        """
         pose = state[0]
         rotation = pose.rotation()
-        return Pose((pose.getX(), pose.getY(), pose.getZ()), (rotation.x, rotation.y, rotation.z, rotation.w))
+        return Pose._trusted(
+            np.array((pose.getX(), pose.getY(), pose.getZ())),
+            np.array((rotation.x, rotation.y, rotation.z, rotation.w)),
+        )
 
     def in_reach(self, x: float, y: float, z: float, q: tuple[float, float, float, float], depth: float) -> bool:
         """Inside the box, and the target sphere still reachable: within the depth left
