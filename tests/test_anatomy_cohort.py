@@ -115,3 +115,20 @@ def cohort_dir_for(root):
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("NEEDLESIM_DATA", str(root))
         return cohort_dir(SMALL)
+
+
+def test_folder_prepare_of_phantom_files_matches_the_cache(first_scene):
+    """``needlesim phantom --cohort`` + folder ``prepare`` reproduce the cached labels: the
+    folder discovery orders subjects and tumors as the cohort does, and uses its seeds."""
+    from needlesim.anatomy.cohort import raw_dirs, write_tumor
+    from needlesim.anatomy.prepare import discover_brats, discover_ixi, prepare_subject
+
+    root, path = first_scene
+    cdir = cohort_dir_for(root)
+    for j in range(SMALL.n_tumors):
+        write_tumor(SMALL, j, cdir)
+    ixi, brats = raw_dirs(cdir)
+    (subject,) = discover_ixi(ixi)
+    i = selected_indices(SMALL, "train")[0]
+    labels = prepare_subject(subject, discover_brats(brats), (SMALL.seed, i)).labels
+    assert np.array_equal(labels, Scene.load(path).labels)

@@ -7,10 +7,10 @@ import pytest
 
 from needlesim.anatomy.compose import compose_labels
 from needlesim.anatomy.io import AnatomyInputError
-from needlesim.anatomy.phantom import BRATS_AFFINE, grid_affine, save_image
+from needlesim.anatomy.phantom import BRATS_AFFINE, save_image
 from needlesim.anatomy.prepare import SubjectFiles, prepare_subject
 from needlesim.anatomy.segmentation import SegmentationConfig, extract_structures
-from needlesim.anatomy.testing import BRAINSTEM_CENTRE_MM, toy_tumor_labels, write_toy_subject
+from needlesim.anatomy.testing import BRAINSTEM_CENTRE_MM, write_toy_subject
 from needlesim.anatomy.tumor import (
     TumorConfig, TumorTemplate, accept_overlap, and_overlap, binarise_t1, conform_tumor, enhancing_mask,
     find_placement, place_tumor, propose_offset,

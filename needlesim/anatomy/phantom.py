@@ -155,11 +155,11 @@ def write_subject(out_dir: str | Path, index: int, seed: int | tuple[int, ...], 
     mra_true = grid_affine(config.mra_axes, config.mra_shape, config.mra_voxel_mm, c_ras)
     brain = resample_to_grid((aseg > 0).astype(np.uint8), fs_aff, mra_true, config.mra_shape, order=0)
     tree = grow_vessel_tree(template, rng, config.vessels)
-    inv = np.linalg.inv(mra_true)
-    to_vox = lambda pts: _affine_apply(inv, warp.to_world(pts))  # noqa: E731
+    to_mra_voxel = np.linalg.inv(mra_true)
+    starts = _affine_apply(to_mra_voxel, warp.to_world(tree.starts))
+    ends = _affine_apply(to_mra_voxel, warp.to_world(tree.ends))
     bright = np.where(tree.kind == 1, config.vein_brightness, 1.0)
-    signal = render_tubes(to_vox(tree.starts), to_vox(tree.ends), tree.radii, bright, config.mra_shape,
-                          float(np.mean(config.mra_voxel_mm)))
+    signal = render_tubes(starts, ends, tree.radii, bright, config.mra_shape, float(np.mean(config.mra_voxel_mm)))
     np.maximum(signal, np.float32(config.mra_tissue) * brain, out=signal)
     sigma = np.float32(config.mra_noise)
     real = rng.standard_normal(signal.shape, dtype=np.float32)

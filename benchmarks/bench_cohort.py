@@ -1,0 +1,87 @@
+"""How long one synthetic cohort subject takes to generate and prepare, beside baselines
+measured in the same run on the same machine.
+
+    .venv/bin/python benchmarks/bench_cohort.py            # one subject, ~30 s on a busy 2-core box
+
+Figures printed (seconds, wall clock, best of ``--repeat`` runs):
+
+* baseline: a naive conform - ``scipy.ndimage.affine_transform`` (trilinear) of the phantom
+  T1 onto the full 256^3 grid, no cropping; the pipeline's own conform of the same file
+  (bounding-box crop) beside it;
+* phantom: writing one subject's T1 / FastSurfer segmentation / MRA files (uncompressed, as
+  the cohort cache does) and one BraTS-like tumor;
+* prepare: the real pipeline on those files (conform, segment, threshold, place, compose);
+* scene: ``Scene.from_labels`` (marching cubes) and ``save``;
+* cohort estimate: 88 x (phantom + prepare + scene).
+"""
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def best_of(repeat: int, fn):
+    times, result = [], None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        result = fn()
+        times.append(time.perf_counter() - t0)
+    return min(times), result
+
+
+def main(argv: list[str] | None = None) -> int:
+    from scipy import ndimage
+
+    from needlesim.anatomy.io import conform_intensities, conformed_affine, read_intensities
+    from needlesim.anatomy.phantom import write_brats_tumor, write_subject
+    from needlesim.anatomy.prepare import prepare_subject
+    from needlesim.anatomy.template import load_template
+
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--repeat", type=int, default=1, help="runs per figure (best is reported)")
+    args = parser.parse_args(argv)
+
+    template = load_template()
+    t_depth, _ = best_of(1, lambda: template.signed_depth)
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        t_phantom, files = best_of(args.repeat, lambda: write_subject(tmp / "ixi", 1, (1, 0, 0), template, compress=False))
+        t_tumor, tumor = best_of(args.repeat, lambda: write_brats_tumor(tmp / "brats", 1, (1, 1)))
+        data, affine = read_intensities(files.t1)
+        target = conformed_affine(affine, data.shape)
+        M = np.linalg.inv(np.linalg.solve(target, affine))
+        t_naive, _ = best_of(args.repeat, lambda: ndimage.affine_transform(
+            data, M[:3, :3], offset=M[:3, 3], output_shape=(256, 256, 256), order=1, prefilter=False))
+        t_conform, _ = best_of(args.repeat, lambda: conform_intensities(files.t1))
+        t_prepare, volume = best_of(args.repeat, lambda: prepare_subject(files, [tumor], (1, 0)))
+        t_scene, scene = best_of(args.repeat, volume.to_scene)
+        t_save, _ = best_of(args.repeat, lambda: scene.save(tmp / "scene.npz"))
+    per_subject = t_phantom + t_prepare + t_scene + t_save
+    rows = [
+        ("baseline: naive 256^3 trilinear conform of the T1 (no crop)", t_naive),
+        ("pipeline conform of the same T1 (bounding-box crop)", t_conform),
+        ("template signed depth (once per process)", t_depth),
+        ("phantom: T1 + aseg + MRA files of one subject", t_phantom),
+        ("phantom: one BraTS-like tumor file", t_tumor),
+        ("prepare: conform, segment, threshold, place, compose", t_prepare),
+        ("scene: Scene.from_labels (marching cubes)", t_scene),
+        ("scene: save .npz", t_save),
+        ("one subject, generate + prepare + scene + save", per_subject),
+        ("cohort estimate, 88 subjects", 88 * per_subject),
+    ]
+    width = max(len(name) for name, _ in rows)
+    print(f"{'step':<{width}}  seconds")
+    for name, seconds in rows:
+        print(f"{name:<{width}}  {seconds:8.2f}")
+    faces = {name: len(mesh.faces) for name, mesh in scene.meshes.items()}
+    print(f"mesh faces: {faces}; label voxels: {volume.metadata['label_counts']}")
+    print(f"conform speed-up from cropping: {t_naive / max(t_conform, 1e-9):.1f}x (naive / pipeline, includes file read)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
