@@ -9,7 +9,7 @@ import pytest
 
 from needlesim import distance
 from needlesim.env import EnvConfig, NeedleSteeringEnv
-from needlesim.env.env import grid_clearance
+from needlesim.env.clearance import GridClearance
 from needlesim.env.observations import OBSERVATION_MODES, observation_layout, relative_quaternion
 from needlesim.env.scenarios import column_scene, column_start
 from needlesim.kinematics import INSERTION_QUATERNION, arc_points
@@ -66,7 +66,7 @@ def test_probes_look_along_the_candidate_actions(action_mode):
     obs, *_ = env.step(np.array([0.3], np.float32))
     bevel = 0.3 * math.pi
     probes = obs[12:].reshape(config.probe_angles, len(config.probe_distances))
-    clearance = grid_clearance(scene)
+    clearance = GridClearance(scene)
     for k in range(config.probe_angles):
         angle = (-1.0 + 2.0 * k / config.probe_angles) * math.pi
         roll = angle - bevel if action_mode == "absolute" else angle
@@ -77,10 +77,14 @@ def test_probes_look_along_the_candidate_actions(action_mode):
 def test_grid_clearance_matches_the_distance_module():
     scene = toy_scene(seed=3)
     points = np.random.default_rng(0).uniform(5, 59, (50, 3))
-    fast = grid_clearance(scene)(points)
+    fast = GridClearance(scene)(points)
     grid = distance.clearance(scene, points, method="grid").distance
     exact = distance.clearance(scene, points, method="exact").distance
     assert fast == pytest.approx(grid, abs=1e-5)
+    # The one-point path (used every step) is the same interpolation, borders included.
+    clearance = GridClearance(scene)
+    edge = np.vstack([points, [[-3.0, 10.0, 70.0], [63.9, 0.0, 0.0], [100.0, -50.0, 30.0]]])
+    assert [clearance.at(p) for p in edge] == pytest.approx(clearance(edge).tolist(), abs=1e-4)
     assert np.all(np.abs(fast - exact) < 1.5)
 
 

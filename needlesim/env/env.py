@@ -15,7 +15,7 @@ import math
 import os
 import time
 from dataclasses import dataclass
-from typing import Any, Callable, Sequence
+from typing import Any, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -23,6 +23,7 @@ from gymnasium import spaces
 
 from needlesim.collision import check_step
 from needlesim.entry import StartRegion
+from needlesim.env.clearance import GridClearance
 from needlesim.env.config import EnvConfig
 from needlesim.env.observations import ObservationBuilder, observation_layout
 from needlesim.env.rewards import (
@@ -56,32 +57,6 @@ def _wrap(angle: float) -> float:
     return (angle + math.pi) % _TWO_PI - math.pi
 
 
-def grid_clearance(scene: Scene) -> Callable[[np.ndarray], np.ndarray]:
-    """Signed clearance (mm) of (N, 3) points to the nearest obstacle, grid estimate.
-
-    The fast grid path of :mod:`needlesim.distance`: its per-obstacle signed distance grids
-    (:func:`needlesim.distance.signed_distance_grid`, built once per scene and cached on
-    it), looked up trilinearly, minimum over obstacles; the same values as
-    ``distance.clearance(scene, points, method="grid").distance`` without its
-    nearest-point estimate. Within about a voxel of the exact clearance; it feeds
-    observations and ``info["clearance"]``, never the collision decision.
-    """
-    from scipy.ndimage import map_coordinates
-
-    from needlesim.distance import signed_distance_grid
-
-    grids = [signed_distance_grid(scene, name) for name in scene.obstacles]
-    linear = scene.inverse_affine[:3, :3].T.copy()
-    offset = scene.inverse_affine[:3, 3].copy()
-
-    def clearance(points: np.ndarray) -> np.ndarray:
-        ijk = (points @ linear + offset).T
-        values = [map_coordinates(grid, ijk, order=1, mode="nearest") for grid in grids]
-        return values[0] if len(values) == 1 else np.minimum.reduce(values)
-
-    return clearance
-
-
 @dataclass
 class _SceneContext:
     """What an episode needs of one scene, built once per scene and environment."""
@@ -89,7 +64,7 @@ class _SceneContext:
     scene: Scene
     target: np.ndarray
     builder: ObservationBuilder
-    clearance: Callable[[np.ndarray], np.ndarray]
+    clearance: GridClearance
     target_tuple: tuple[float, float, float]
     inside_box: tuple[float, ...] | None  # (x0, y0, z0, x1, y1, z1) for an axis-aligned affine
     tumor_box: tuple[float, ...] | None  # world box of the tumor voxels, None without tumor
@@ -194,7 +169,7 @@ class NeedleSteeringEnv(gym.Env):
         if "target" not in scene.landmarks:
             raise ValueError(f"scene {index} ({source}) has no 'target' landmark (and no tumor)")
         config = self.config
-        clearance = grid_clearance(scene)
+        clearance = GridClearance(scene)
         target = np.array(scene.landmarks["target"], dtype=np.float64)
         context = _SceneContext(
             scene=scene,
@@ -277,10 +252,10 @@ class NeedleSteeringEnv(gym.Env):
         self._rolls = []
         self._episode_reward = 0.0
         self._started = time.perf_counter()
-        clearance = float(context.clearance(self.pose.position[None, :])[0])
+        clearance = context.clearance.at(self.pose.position)
         info = self._info(
             dict.fromkeys(("distance", "out_of_bounds", "obstacle", "tumor", "target"), 0.0),
-            clearance, 0.0, math.inf, False, self.pose,
+            clearance, 0.0, math.inf, False, self._poses[0].copy(),
         )
         info["scene_index"] = index
         info["start"] = self.pose.position.copy()
@@ -304,21 +279,24 @@ class NeedleSteeringEnv(gym.Env):
     def _roll_for(self, action: Any) -> tuple[float, float]:
         """(roll, new bevel angle) in rad for an action in [-1, 1]."""
         value = np.asarray(action, dtype=np.float64).reshape(-1)
-        if value.shape != (1,) or not math.isfinite(value[0]):
+        if value.shape != (1,):
             raise ValueError(f"action must be one finite value in [-1, 1], got {action!r}")
-        angle = min(max(float(value[0]), -1.0), 1.0) * self.config.max_angle
+        value = float(value[0])
+        if not math.isfinite(value):
+            raise ValueError(f"action must be one finite value in [-1, 1], got {action!r}")
+        angle = min(max(value, -1.0), 1.0) * self.config.max_angle
         if self.config.action_mode == "absolute":
             return _wrap(angle - self._bevel), angle
         return angle, _wrap(self._bevel + angle)
 
-    def _inside(self, position: np.ndarray) -> bool:
+    def _inside(self, position: list[float]) -> bool:
         box = self._context.inside_box
         if box is None:
-            return bool(self._context.scene.inside_volume(position)[0])
-        x, y, z = position.tolist()
+            return bool(self._context.scene.inside_volume(np.asarray(position))[0])
+        x, y, z = position
         return box[0] <= x <= box[3] and box[1] <= y <= box[4] and box[2] <= z <= box[5]
 
-    def _tumor_touched(self, start: np.ndarray, end: np.ndarray, fraction: float) -> bool:
+    def _tumor_touched(self, start: list[float], end: list[float], fraction: float) -> bool:
         """Whether the step's chord, up to ``fraction``, passes through a tumor voxel
         (label volume sampled every half voxel; the arc is within 0.031 mm of the chord).
         A chord whose box misses the tumor's box is rejected without sampling."""
@@ -332,8 +310,9 @@ class NeedleSteeringEnv(gym.Env):
                 return False
         scene = context.scene
         n = int(math.ceil(2.0 * self.config.step_length * fraction / scene.voxel_size.min())) + 1
-        t = np.linspace(0.0, fraction, n)
-        return bool(np.any(scene.label_at(start + t[:, None] * (end - start)) == TUMOR))
+        t = np.linspace(0.0, fraction, n)[:, None]
+        a, b = np.asarray(start), np.asarray(end)
+        return bool(np.any(scene.label_at(a + t * (b - a)) == TUMOR))
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Roll as ``action`` says, insert one step; returns the Gymnasium 5-tuple."""
@@ -350,22 +329,21 @@ class NeedleSteeringEnv(gym.Env):
         )
         after = step(before, roll, config.step_length, config.kappa)
         collision_fraction = contact.fraction if contact.hit else math.inf
+        start, end = before.position.tolist(), after.position.tolist()
         target_fraction = arc_sphere_entry(
-            before.position.tolist(), rolled_frame(before.quaternion.tolist(), roll),
-            context.target_tuple,
+            start, rolled_frame(before.quaternion.tolist(), roll), context.target_tuple,
             config.target_radius, config.step_length, config.kappa,
         )
-        left = not self._inside(after.position)
+        left = not self._inside(end)
         self._depth += config.step_length
         termination = decide_termination(
             collision_fraction, target_fraction, left, self._depth >= config.max_insertion - 1e-9
         )
         tumor = False
         if context.tumor_box is not None and (config.reward.tumor_mode == "per_step" or not self._tumor_paid):
-            end = min(1.0, collision_fraction, target_fraction)
-            tumor = self._tumor_touched(before.position, after.position, end)
+            tumor = self._tumor_touched(start, end, min(1.0, collision_fraction, target_fraction))
             self._tumor_paid |= tumor
-        distance = math.dist(context.target_tuple, after.position.tolist())
+        distance = math.dist(context.target_tuple, end)
         terms = reward_terms(
             config.reward, closer=distance < self._distance, termination=termination, tumor=tumor
         )
@@ -373,20 +351,21 @@ class NeedleSteeringEnv(gym.Env):
         self._bevel = bevel
         self.pose = after
         self._termination = termination
+        step_start = self._poses[-1].copy()  # info never shares arrays (Gymnasium's checker)
         self._poses.append(after.as_array())
         self._actions.append(bevel)
         self._rolls.append(roll)
         reward = float(sum(terms.values()))
         self._episode_reward += reward
-        clearance = float(context.clearance(after.position[None, :])[0])
-        info = self._info(terms, clearance, roll, collision_fraction, left, before)
+        clearance = context.clearance.at(after.position)
+        info = self._info(terms, clearance, roll, collision_fraction, left, step_start)
         if contact.hit:
             info["hit_structure"] = contact.structure
         return self._observe(), reward, termination is not None, False, info
 
     def _info(
         self, terms: dict[str, float], clearance: float, roll: float,
-        collision_fraction: float, left: bool, before: Pose,
+        collision_fraction: float, left: bool, step_start: np.ndarray,
     ) -> dict[str, Any]:
         return {
             "reward_terms": terms,
@@ -399,7 +378,7 @@ class NeedleSteeringEnv(gym.Env):
             "roll": roll,
             "collision_fraction": collision_fraction,
             "left_volume": left,
-            "step_start": before.as_array(),
+            "step_start": step_start,
         }
 
     # ------------------------------------------------------------------ records

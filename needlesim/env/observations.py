@@ -35,7 +35,7 @@ too.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Callable, Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 from gymnasium import spaces
@@ -43,6 +43,7 @@ from gymnasium import spaces
 from needlesim.kinematics import INSERTION_QUATERNION
 
 if TYPE_CHECKING:  # pragma: no cover
+    from needlesim.env.clearance import GridClearance
     from needlesim.env.config import EnvConfig
 
 __all__ = [
@@ -146,9 +147,9 @@ class ObservationBuilder:
         config: the environment configuration (mode, scales, probes).
         bounds: (2, 3) mm box of the scene volume.
         target: (3,) target point in mm.
-        clearance: callable mapping (N, 3) mm points to (N,) signed clearances in mm
-            (the grid estimate of :mod:`needlesim.distance`); only called by the
-            ``clearance`` and ``probes`` features.
+        clearance: a :class:`~needlesim.env.clearance.GridClearance` (or any callable
+            mapping (N, 3) mm points to (N,) signed clearances in mm with an ``at(point)``
+            method for one point); used only by the ``clearance`` and ``probes`` features.
     """
 
     def __init__(
@@ -156,7 +157,7 @@ class ObservationBuilder:
         config: "EnvConfig",
         bounds: np.ndarray,
         target: np.ndarray,
-        clearance: Callable[[np.ndarray], np.ndarray],
+        clearance: "GridClearance",
     ) -> None:
         self.config = config
         bounds = np.asarray(bounds, dtype=np.float64)
@@ -200,7 +201,7 @@ class ObservationBuilder:
             elif name == "goal_distance":
                 out[i] = math.dist(self.target.tolist(), position.tolist()) / self.config.max_insertion
             elif name == "clearance":
-                out[i] = self.clearance_fn(position[None, :])[0] / self.config.probe_scale
+                out[i] = self.clearance_fn.at(position) / self.config.probe_scale
             elif name == "probes":
                 if frame is None:
                     frame = _frame_columns(quaternion.tolist())
