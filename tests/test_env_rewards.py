@@ -187,3 +187,34 @@ def test_arc_sphere_entry_matches_dense_sampling(kappa):
     finite = np.isfinite(batch)
     assert finite.sum() > 20
     assert np.allclose(batch[finite], np.asarray(scalar)[finite], atol=1e-9)
+
+
+def test_relabelled_rewards_keep_the_collision_events():
+    from needlesim.env import GoalNeedleSteeringEnv
+
+    scene = column_scene(vessel_sheets=[40])
+    env = GoalNeedleSteeringEnv([scene])
+    start = column_start(scene, 43.0)
+    env.reset(seed=0, options={"start": start})
+    obs, reward, terminated, _, info = env.step(np.array([0.0], np.float32))
+    assert terminated and info["termination"] == "obstacle" and reward == -999.0
+    scale, offset = info["goal_scale"], info["goal_offset"]
+
+    def goal(point):
+        return (np.asarray(point, dtype=np.float64) - offset) / scale
+
+    achieved = obs["achieved_goal"]
+    # A goal far behind the tip: moving away, and still the obstacle penalty.
+    behind = env.compute_reward(achieved, goal([15.5, 15.5, 63.0]), info)
+    # A goal whose sphere the arc enters before the vessel (contact at 2.5 mm): reached.
+    before_vessel = env.compute_reward(achieved, goal(start + [0.0, 0.0, -5.5]), info)
+    # A goal the arc enters only after the contact: the obstacle comes first.
+    after_vessel = env.compute_reward(achieved, goal(start + [0.0, 0.0, -9.0]), info)
+    assert behind == -1001.0
+    assert before_vessel == 10001.0
+    assert after_vessel == -999.0
+    batch = env.compute_reward(
+        np.stack([achieved] * 3), np.stack([goal([15.5, 15.5, 63.0]), goal(start + [0, 0, -5.5]), goal(start + [0, 0, -9.0])]),
+        np.array([info] * 3, dtype=object),
+    )
+    assert batch.tolist() == [-1001.0, 10001.0, -999.0]
