@@ -250,3 +250,20 @@ def test_gymnasium_make_with_a_scene_path(toy_path):
     assert steps <= 30
     assert info["termination"] is not None or truncated
     assert isinstance(env.unwrapped.pose, Pose)
+
+
+def test_default_scenes_are_the_cohort_train_split(monkeypatch, toy_path):
+    import needlesim.anatomy.cohort as cohort
+
+    asked = []
+
+    def fake_cohort(split="train", **kwargs):
+        asked.append(split)
+        return [toy_path]
+
+    monkeypatch.setattr(cohort, "cohort_scene_paths", fake_cohort)
+    env = gym.make("needlesim/NeedleSteering-v0")
+    obs, info = env.reset(seed=0)
+    assert asked == ["train"]
+    assert env.unwrapped.sources[0].name == "toy.npz"
+    assert obs in env.observation_space
