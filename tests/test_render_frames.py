@@ -133,6 +133,8 @@ def test_renderer_budget_applies_to_scene_meshes(scene):
     assert small.triangle_count < full.triangle_count
     assert small.triangle_count <= 3000 + 200 * len(small.meshes)
     assert {m.name for m in full.meshes} == {"ventricle", "vessel", "tumor", "brain"}
+    brain = next(m for m in small.meshes if m.name == "brain")
+    assert brain.n_faces <= 0.2 * 3000 + 10  # RenderStyle.brain_share of the budget
 
 
 @pytest.mark.parametrize(

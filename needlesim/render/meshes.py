@@ -92,8 +92,20 @@ def scene_meshes(scene: Any, style: RenderStyle, max_triangles: int | None = 100
         if mesh is None or len(mesh.faces) == 0:
             continue
         meshes.append(VisualMesh(name, np.asarray(mesh.vertices), np.asarray(mesh.faces), style.structure_color(name)))
+    brain: list[VisualMesh] = []
     if style.show_brain:
-        brain = brain_surface(scene, style.brain_downsample)
-        if brain is not None and len(brain.faces):
-            meshes.append(VisualMesh("brain", np.asarray(brain.vertices), np.asarray(brain.faces), style.brain))
-    return decimate_to_budget(meshes, max_triangles)
+        surface = _cached(scene, ("needlesim.render.brain_surface", int(style.brain_downsample)),
+                          lambda: brain_surface(scene, style.brain_downsample))
+        if surface is not None and len(surface.faces):
+            brain = [VisualMesh("brain", np.asarray(surface.vertices), np.asarray(surface.faces), style.brain)]
+    if max_triangles is None or not brain:
+        return decimate_to_budget(meshes + brain, max_triangles)
+    brain_budget = min(brain[0].n_faces, max(_MIN_FACES, int(style.brain_share * max_triangles)))
+    brain = decimate_to_budget(brain, brain_budget)
+    return decimate_to_budget(meshes, max(1, max_triangles - brain[0].n_faces)) + brain
+
+
+def _cached(scene: Any, key: Any, build: Any) -> Any:
+    """``scene.cached(key, build)`` where the scene keeps a cache (needlesim.scene.Scene), else ``build()``."""
+    cached = getattr(scene, "cached", None)
+    return cached(key, build) if callable(cached) else build()

@@ -46,15 +46,10 @@ def build_model(
     spec.stat.center = bounds.mean(axis=0)
     spec.stat.extent = float(max(np.linalg.norm(bounds[1] - bounds[0]), 1.0))
 
-    spec.add_texture(
-        name="sky",
-        type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
-        builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
-        rgb1=list(style.background_top),
-        rgb2=list(style.background_bottom),
-        width=64,
-        height=64,
-    )
+    # Capsules and spheres tessellated coarser than MuJoCo's default (28 x 16): a 120-capsule
+    # needle would otherwise cost as many triangles as the whole anatomy.
+    spec.visual.quality.numslices = int(style.builtin_slices)
+    spec.visual.quality.numstacks = max(2, int(style.builtin_slices) // 2)
     light = spec.worldbody.add_light(name="key")
     light.type = mujoco.mjtLightType.mjLIGHT_DIRECTIONAL
     light.dir = [0.3, -0.4, -1.0]

@@ -141,7 +141,6 @@ class Renderer:
         except Exception as error:  # GL context creation: ImportError, FatalError, AttributeError...
             raise context_error(error) from error
         gl.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = int(self.style.shadows)
-        gl.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 1
         self._cloud, self._center, self._fovy = cloud, bounds.mean(axis=0), float(model.vis.global_.fovy)
         self._mj_camera = mujoco.MjvCamera()
         self._mj_camera.type = mujoco.mjtCamera.mjCAMERA_FREE

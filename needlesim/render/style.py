@@ -53,7 +53,10 @@ class RenderStyle:
     Paths are sampled ``points_per_step`` points per step (as ``Plan.dense_points``) and
     drawn as capsules about ``segment_length`` mm long: a 1.25 mm chord of the paper's
     0.01 mm^-1 arc strays 0.002 mm from it, far below a pixel, and fewer, longer capsules
-    render faster on the CPU.
+    render faster on the CPU. The translucent brain surface gets at most ``brain_share`` of
+    the renderer's triangle budget (structures the rest); capsules and spheres are built
+    with ``builtin_slices`` slices (MuJoCo's default is 28). Shadows and multisampling
+    cost 4-5x per frame on a software renderer and are off.
     """
 
     ventricle: RGBA = (0.15, 0.35, 1.00, 1.0)
@@ -71,10 +74,10 @@ class RenderStyle:
     brain_downsample: int = 2
     points_per_step: int = 16
     segment_length: float = 1.25
+    brain_share: float = 0.2
+    builtin_slices: int = 12
     shadows: bool = False
     multisamples: int = 0
-    background_top: tuple[float, float, float] = (0.10, 0.11, 0.14)
-    background_bottom: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         for name in ("ventricle", "vessel", "tumor", "other_structure", "brain", "needle", "tip", "target"):
@@ -86,6 +89,10 @@ class RenderStyle:
             raise ValueError(f"brain_downsample must be >= 1, got {self.brain_downsample!r}")
         if int(self.points_per_step) < 1:
             raise ValueError(f"points_per_step must be >= 1, got {self.points_per_step!r}")
+        if not 0.0 < float(self.brain_share) <= 1.0:
+            raise ValueError(f"brain_share must be in (0, 1], got {self.brain_share!r}")
+        if int(self.builtin_slices) < 4:
+            raise ValueError(f"builtin_slices must be >= 4, got {self.builtin_slices!r}")
         if int(self.multisamples) < 0:
             raise ValueError(f"multisamples must be >= 0, got {self.multisamples!r}")
 
