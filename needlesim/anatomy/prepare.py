@@ -21,6 +21,7 @@ from needlesim.anatomy.tumor import (
     TumorConfig, binarise_t1, conform_tumor, enhancing_mask, find_placement, place_tumor,
 )
 from needlesim.anatomy.vessels import VesselConfig, segment_vessels
+from needlesim.labels import TUMOR
 
 INDEX_FORMAT = "needlesim.prepared/1"
 IXI_NAME = re.compile(r"^(IXI\d{3}-[A-Za-z]+-\d{4})-(T1|T2|PD|MRA|DTI)(?:-\d+)?\.(?:nii\.gz|nii|mgz)$")
@@ -121,6 +122,7 @@ def prepare_subject(
             "overlap_voxels": placement.overlap,
             "enhancing_voxels": placement.enhancing_voxels,
             "solid_voxels": int(tumor.sum()),
+            "voxels_under_obstacles": int(np.count_nonzero(tumor & (labels != TUMOR))),
             "tries": placement.tries,
         },
         "brainstem_centroid_voxel": [float(v) for v in seg.brainstem_centroid_voxel],
