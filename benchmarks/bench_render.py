@@ -8,8 +8,9 @@ The scene is a prepared scene file (``--scene``, e.g. a cohort subject) or, by d
 vessel tree). Rows:
 
 * shipped: meshes decimated to 100k triangles, shadows and multisampling off;
-* baselines: MuJoCo's usual look (shadows on, 4x MSAA) on the same decimated meshes, and
-  on the full-resolution meshes, and the full meshes with shadows/MSAA off.
+* baselines: shadows on and 4x MSAA on the same decimated meshes; the full-resolution
+  meshes with shadows/MSAA off; and MuJoCo's defaults on the full meshes (shadows, 4x
+  MSAA, capsules tessellated 28 x 16).
 
 Each row builds its own renderer (set-up time: marching cubes of the brain surface,
 decimation, MjSpec compile, GL context) and then renders ``--frames`` frames of a 30-step
@@ -93,11 +94,12 @@ def main() -> None:
     plan = episode(scene)
     fast = RenderStyle()
     pretty = replace(fast, shadows=True, multisamples=4)
+    defaults = replace(pretty, builtin_slices=28, brain_share=1.0)
     rows = [
         ("shipped: 100k tris, no shadows/MSAA", fast, 100_000),
         ("baseline: 100k tris, shadows + 4x MSAA", pretty, 100_000),
         ("baseline: full mesh, no shadows/MSAA", fast, None),
-        ("baseline: full mesh, shadows + 4x MSAA", pretty, None),
+        ("baseline: full mesh, MuJoCo defaults", defaults, None),
     ]
     results = []
     print(f"{'configuration':<42} {'triangles':>10} {'set-up s':>9} {'ms/frame':>9} {'fps':>7}")

@@ -93,3 +93,20 @@ def test_outputs_get_the_usual_permissions(tmp_path):
     umask = os.umask(0)
     os.umask(umask)
     assert stat.S_IMODE(out.stat().st_mode) == 0o666 & ~umask
+
+
+def test_record_episode_from_the_environment(tmp_path):
+    from needlesim.env import NeedleSteeringEnv
+    from needlesim.render import record_episode
+    from needlesim.synthetic import toy_scene
+
+    env = NeedleSteeringEnv(toy_scene(shape=(40, 40, 40)))
+    env.reset(seed=1)
+    for _ in range(3):
+        _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        if terminated or truncated:
+            break
+    out = record_episode(env, tmp_path / "episode.mp4", orbit_frames=2, width=96, height=64)
+    assert iio.imread(out).shape[0] == env.trajectory_plan().n_steps + 1 + 2
+    with pytest.raises(TypeError, match="NeedleSteeringEnv"):
+        record_episode(object(), tmp_path / "x.mp4")

@@ -11,7 +11,7 @@ from .gl import RenderBackendError
 from .renderer import PathStyle, Renderer
 from .slices import slice_views
 from .style import PLANNER_COLORS, RenderStyle, planner_color
-from .video import plan_frames, record_frames, record_plan
+from .video import plan_frames, record_episode, record_frames, record_plan
 
 __all__ = [
     "PLANNER_COLORS",
@@ -24,6 +24,7 @@ __all__ = [
     "compare_plans",
     "plan_frames",
     "planner_color",
+    "record_episode",
     "record_frames",
     "record_plan",
     "slice_views",

@@ -15,7 +15,7 @@ from .camera import CameraView
 from .renderer import Renderer
 from .style import RenderStyle
 
-__all__ = ["VIDEO_SUFFIXES", "plan_frames", "record_frames", "record_plan"]
+__all__ = ["VIDEO_SUFFIXES", "plan_frames", "record_episode", "record_frames", "record_plan"]
 
 VIDEO_SUFFIXES = (".mp4", ".gif")
 """Output formats :func:`record_frames` writes, chosen by the file name."""
@@ -121,3 +121,14 @@ def record_plan(
         return record_frames(plan_frames(renderer, plan, int(orbit_frames)), out_path, fps)
     finally:
         renderer.close()
+
+
+def record_episode(env: Any, out_path: str | os.PathLike[str], **kwargs: Any) -> Path:
+    """Video of a ``NeedleSteeringEnv`` episode so far (growth, then orbit); ``kwargs`` as :func:`record_plan`.
+
+    Reads ``env.unwrapped.scene`` and ``env.unwrapped.trajectory_plan()``, so wrappers are fine.
+    """
+    base = getattr(env, "unwrapped", env)
+    if not hasattr(base, "trajectory_plan") or not hasattr(base, "scene"):
+        raise TypeError(f"env must be a needlesim NeedleSteeringEnv (with scene and trajectory_plan), got {type(base).__name__}")
+    return record_plan(base.scene, base.trajectory_plan(), out_path, **kwargs)
