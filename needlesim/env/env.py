@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any, Sequence
 
@@ -33,7 +34,7 @@ from needlesim.env.rewards import (
     reward_terms,
     rolled_frame,
 )
-from needlesim.env.scenes import SceneSource, load_scene, resolve_sources
+from needlesim.env.scenes import SCENE_CACHE_SIZE, SceneSource, load_scene, resolve_sources
 from needlesim.kinematics import INSERTION_QUATERNION, Pose, step
 from needlesim.labels import LABEL_IDS, OBSTACLES, TUMOR
 from needlesim.plan import Plan
@@ -68,7 +69,6 @@ class _SceneContext:
     target_tuple: tuple[float, float, float]
     inside_box: tuple[float, ...] | None  # (x0, y0, z0, x1, y1, z1) for an axis-aligned affine
     tumor_box: tuple[float, ...] | None  # world box of the tumor voxels, None without tumor
-    region: StartRegion | None = None  # built on the first random start
 
 
 def _axis_aligned_box(scene: Scene) -> tuple[float, ...] | None:
@@ -129,7 +129,7 @@ class NeedleSteeringEnv(gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         _, _, low, high = observation_layout(config)
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
-        self._contexts: dict[int, _SceneContext] = {}
+        self._contexts: OrderedDict[int, _SceneContext] = OrderedDict()
         self._context: _SceneContext | None = None
         self._renderer: Any = None
         self._renderer_scene: Scene | None = None
@@ -149,8 +149,9 @@ class NeedleSteeringEnv(gym.Env):
         return len(self.sources)
 
     def get_scene(self, index: int) -> Scene:
-        """Scene ``index`` of the cohort (loaded on first use, then reused)."""
-        return self._scene_context(index).scene
+        """Scene ``index`` of the cohort (loaded on first use, then reused in this process)."""
+        source = self.sources[self._index(index)]
+        return source if isinstance(source, Scene) else load_scene(source)
 
     def _index(self, index: Any, name: str = "scene index") -> int:
         """``index`` as an int in [0, n_scenes), or a ValueError naming ``name``."""
@@ -160,51 +161,52 @@ class NeedleSteeringEnv(gym.Env):
         return int(index)
 
     def _scene_context(self, index: int) -> _SceneContext:
+        """What episodes on scene ``index`` need (grids, observation builder), kept for the
+        ``SCENE_CACHE_SIZE`` most recently used scenes."""
         index = self._index(index)
         context = self._contexts.get(index)
         if context is not None:
+            self._contexts.move_to_end(index)
             return context
-        source = self.sources[index]
-        scene = source if isinstance(source, Scene) else load_scene(source)
+        scene = self.get_scene(index)
         if "target" not in scene.landmarks:
-            raise ValueError(f"scene {index} ({source}) has no 'target' landmark (and no tumor)")
-        config = self.config
+            raise ValueError(f"scene {index} ({self.sources[index]}) has no 'target' landmark (and no tumor)")
         clearance = GridClearance(scene)
         target = np.array(scene.landmarks["target"], dtype=np.float64)
         context = _SceneContext(
             scene=scene,
             target=target,
-            builder=ObservationBuilder(config, scene.bounds, target, clearance),
+            builder=ObservationBuilder(self.config, scene.bounds, target, clearance),
             clearance=clearance,
             target_tuple=tuple(target.tolist()),
             inside_box=_axis_aligned_box(scene),
             tumor_box=_tumor_box(scene),
         )
         self._contexts[index] = context
+        while len(self._contexts) > SCENE_CACHE_SIZE:
+            self._contexts.popitem(last=False)
         return context
 
     def start_region(self, index: int) -> StartRegion:
         """The start region of scene ``index`` for ``config.start_side`` (paper III-B4),
-        built on first use and cached on the scene."""
-        context = self._scene_context(index)
-        if context.region is None:
-            config = self.config
-            scene = context.scene
-            context.region = scene.cached(
-                ("needlesim.env.start_region", config.start_side, config.start_width,
-                 config.start_length, config.midline_gap),
-                lambda: StartRegion.from_scene(
-                    scene, config.start_side, width=config.start_width,
-                    length=config.start_length, gap=config.midline_gap,
-                ),
-            )
-        return context.region
+        built on first use and cached on the scene (needs no grids: cheap for a whole
+        cohort)."""
+        config = self.config
+        scene = self.get_scene(index)
+        return scene.cached(
+            ("needlesim.env.start_region", config.start_side, config.start_width,
+             config.start_length, config.midline_gap),
+            lambda: StartRegion.from_scene(
+                scene, config.start_side, width=config.start_width,
+                length=config.start_length, gap=config.midline_gap,
+            ),
+        )
 
     # ------------------------------------------------------------------ pickling
     def __getstate__(self) -> dict[str, Any]:
         """Drop per-process caches (FCL objects, grids, renderer); rebuilt on unpickling."""
         state = self.__dict__.copy()
-        state["_contexts"] = {}
+        state["_contexts"] = OrderedDict()
         state["_context"] = None
         state["_renderer"] = None
         state["_renderer_scene"] = None
