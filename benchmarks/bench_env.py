@@ -28,7 +28,7 @@ def pick_scene(path: str | None) -> tuple[object, str]:
     try:
         from needlesim.anatomy.cohort import cohort_scene_paths
 
-        paths = list(cohort_scene_paths("train"))
+        paths = list(cohort_scene_paths("train", limit=1))
         if paths:
             return Scene.load(paths[0]), f"{paths[0]} (default cohort, train split)"
     except Exception as error:  # the cohort is another module; fall back, and say why
