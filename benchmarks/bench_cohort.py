@@ -6,8 +6,8 @@ measured in the same run on the same machine.
 Figures printed (seconds, wall clock, best of ``--repeat`` runs):
 
 * baseline: a naive conform - ``scipy.ndimage.affine_transform`` (trilinear) of the phantom
-  T1 onto the full 256^3 grid, no cropping; the pipeline's own conform of the same file
-  (bounding-box crop) beside it;
+  T1 onto the full 256^3 grid, no cropping; the pipeline's resampling of the same array
+  (bounding-box crop) beside it, and its whole conform (read + resample + scale);
 * phantom: writing one subject's T1 / FastSurfer segmentation / MRA files (uncompressed, as
   the cohort cache does) and one BraTS-like tumor;
 * prepare: the real pipeline on those files (conform, segment, threshold, place, compose);
@@ -36,7 +36,7 @@ def best_of(repeat: int, fn):
 def main(argv: list[str] | None = None) -> int:
     from scipy import ndimage
 
-    from needlesim.anatomy.io import conform_intensities, conformed_affine, read_intensities
+    from needlesim.anatomy.io import conform_intensities, conformed_affine, read_intensities, resample_to_grid
     from needlesim.anatomy.phantom import write_brats_tumor, write_subject
     from needlesim.anatomy.prepare import prepare_subject
     from needlesim.anatomy.template import load_template
@@ -56,6 +56,7 @@ def main(argv: list[str] | None = None) -> int:
         M = np.linalg.inv(np.linalg.solve(target, affine))
         t_naive, _ = best_of(args.repeat, lambda: ndimage.affine_transform(
             data, M[:3, :3], offset=M[:3, 3], output_shape=(256, 256, 256), order=1, prefilter=False))
+        t_crop, _ = best_of(args.repeat, lambda: resample_to_grid(data, affine, target, order=1))
         t_conform, _ = best_of(args.repeat, lambda: conform_intensities(files.t1))
         t_prepare, volume = best_of(args.repeat, lambda: prepare_subject(files, [tumor], (1, 0)))
         t_scene, scene = best_of(args.repeat, volume.to_scene)
@@ -63,7 +64,8 @@ def main(argv: list[str] | None = None) -> int:
     per_subject = t_phantom + t_prepare + t_scene + t_save
     rows = [
         ("baseline: naive 256^3 trilinear conform of the T1 (no crop)", t_naive),
-        ("pipeline conform of the same T1 (bounding-box crop)", t_conform),
+        ("pipeline resampling of the same T1 (bounding-box crop)", t_crop),
+        ("pipeline conform incl. file read and 0-255 scaling", t_conform),
         ("template signed depth (once per process)", t_depth),
         ("phantom: T1 + aseg + MRA files of one subject", t_phantom),
         ("phantom: one BraTS-like tumor file", t_tumor),
@@ -79,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:<{width}}  {seconds:8.2f}")
     faces = {name: len(mesh.faces) for name, mesh in scene.meshes.items()}
     print(f"mesh faces: {faces}; label voxels: {volume.metadata['label_counts']}")
-    print(f"conform speed-up from cropping: {t_naive / max(t_conform, 1e-9):.1f}x (naive / pipeline, includes file read)")
+    print(f"resampling speed-up from cropping: {t_naive / max(t_crop, 1e-9):.1f}x (naive / pipeline)")
     return 0
 
 
