@@ -26,6 +26,7 @@ import json
 import math
 import statistics
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -142,16 +143,51 @@ def _summary(plans: list[Any]) -> dict[str, Any]:
     }
 
 
+def stand_in_model(algo: str, scene: Scene, folder: Path, steps: int = 200) -> Path:
+    """Train ``algo`` for ``steps`` steps on ``scene`` (SB3 defaults: the paper's network
+    sizes, SAC 256x256, DDPG 400x300, PPO 64x64) and save it with its run config: an
+    *untrained* stand-in that times the rollout machinery when no trained model exists."""
+    import yaml
+    from stable_baselines3 import DDPG, PPO, SAC
+
+    from needlesim.env import EnvConfig, NeedleSteeringEnv
+
+    config = EnvConfig()
+    env = NeedleSteeringEnv(scenes=[scene], config=config)
+    if algo == "ppo":
+        model = PPO("MlpPolicy", env, n_steps=steps, batch_size=steps, n_epochs=1, seed=0, device="cpu")
+    else:
+        cls = SAC if algo == "sac" else DDPG
+        model = cls("MlpPolicy", env, learning_starts=steps // 2, buffer_size=10 * steps, seed=0, device="cpu")
+    model.learn(steps)
+    target = folder / algo
+    target.mkdir(parents=True, exist_ok=True)
+    model.save(target / "model.zip")
+    document = {"algo": algo, "env_config": config.to_dict(), "hyperparameters": {"her": False},
+                "note": f"untrained stand-in ({steps} steps) written by benchmarks/bench_planners.py"}
+    (target / "config.yaml").write_text(yaml.safe_dump(document))
+    return target / "model.zip"
+
+
 def bench_plans(scene: Scene, starts: list[np.ndarray], names: list[str], time_limit: float,
-                seed: int) -> tuple[dict[str, Any], dict[str, list[Any]]]:
-    """Plan from every start with every planner; returns per-planner summaries and plans."""
+                seed: int, stand_in: Path | None = None) -> tuple[dict[str, Any], dict[str, list[Any]]]:
+    """Plan from every start with every planner; returns per-planner summaries and plans.
+
+    A policy without ``models/<algo>/model.zip`` is skipped, or, with ``stand_in`` (a
+    folder), replaced by an untrained stand-in and reported as ``<algo>*``.
+    """
     summaries: dict[str, Any] = {}
     all_plans: dict[str, list[Any]] = {}
     for name in names:
-        if name in ("sac", "ppo", "ddpg") and not default_model_path(name).is_file():
-            summaries[name] = {"skipped": f"{default_model_path(name)} missing (train: python -m training.{name})"}
-            continue
         options: dict[str, Any] = {}
+        if name in ("sac", "ppo", "ddpg") and not default_model_path(name).is_file():
+            if stand_in is None:
+                summaries[name] = {"skipped": f"{default_model_path(name)} missing (train: python -m training.{name})"}
+                continue
+            options = {"model_path": stand_in_model(name, scene, stand_in)}
+            name_shown = name + "*"
+        else:
+            name_shown = name
         if name in ("rrt", "est", "kpiece"):
             options = {"time_limit": time_limit, "seed": seed}
         elif name == "rrt-volume":
@@ -159,14 +195,14 @@ def bench_plans(scene: Scene, starts: list[np.ndarray], names: list[str], time_l
         try:
             planner = make_planner("rrt" if name == "rrt-volume" else name, **options)
         except (ImportError, ValueError, FileNotFoundError) as error:
-            summaries[name] = {"skipped": str(error)}
+            summaries[name_shown] = {"skipped": str(error)}
             continue
         plans = []
         for start in starts:
             plans.append(planner.plan(scene, start))
-            print(f"    {name:<10} {plans[-1].status:<10} {plans[-1].computation_time:8.3f} s", flush=True)
-        all_plans[name] = plans
-        summaries[name] = _summary(plans)
+            print(f"    {name_shown:<10} {plans[-1].status:<10} {plans[-1].computation_time:8.3f} s", flush=True)
+        all_plans[name_shown] = plans
+        summaries[name_shown] = _summary(plans)
     return summaries, all_plans
 
 
@@ -182,6 +218,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--calls", type=int, default=3000, help="calls per callback timing")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, help="also write the results as JSON")
+    parser.add_argument("--no-stand-in", action="store_true",
+                        help="skip policies without models/<algo>/model.zip instead of timing an "
+                        "untrained stand-in (reported as <algo>*)")
     args = parser.parse_args(argv)
 
     print("choosing the scene and reachable start points ...")
@@ -198,20 +237,26 @@ def main(argv: list[str] | None = None) -> int:
 
     print(f"\n2. plan times, time limit {args.time_limit:g} s (computation_time of each plan)")
     names = [n.strip() for n in args.planners.split(",") if n.strip()]
-    summaries, plans = bench_plans(scene, starts, names, args.time_limit, args.seed)
+    with tempfile.TemporaryDirectory(prefix="bench-planners-") as folder:
+        stand_in = None if args.no_stand_in else Path(folder)
+        summaries, plans = bench_plans(scene, starts, names, args.time_limit, args.seed, stand_in)
     rrt_plans = plans.get("rrt", [])
     if rrt_plans:
         rate = sum(p.info["propagations"] for p in rrt_plans) / sum(p.info["solve_time"] for p in rrt_plans)
         print(f"  propagations/s inside OMPL solve (RRT plans): {rate:,.0f}")
         summaries["rrt"]["propagations_per_s_in_solve"] = rate
     print(f"\n  {'planner':<11}{'n':>3}{'ok':>4}{'t/o':>5}{'median s':>10}{'mean s':>9}{'p90 s':>9}{'max s':>9}  paper")
-    for name in names:
-        row = summaries.get(name, {})
+    shown = [n for n in summaries]
+    for name in shown:
+        row = summaries[name]
         if "skipped" in row:
             print(f"  {name:<11} skipped: {row['skipped']}")
             continue
         print(f"  {name:<11}{row['n']:>3}{row['success']:>4}{row['timeouts']:>5}{row['median_s']:>10.3f}"
-              f"{row['mean_s']:>9.3f}{row['p90_s']:>9.3f}{row['max_s']:>9.3f}  {PAPER_TABLE_V.get(name, '')}")
+              f"{row['mean_s']:>9.3f}{row['p90_s']:>9.3f}{row['max_s']:>9.3f}  {PAPER_TABLE_V.get(name.rstrip('*'), '')}")
+    if any(name.endswith("*") for name in shown):
+        print("  * untrained stand-in (a few hundred SB3 steps, the paper's network sizes): it times the "
+              "rollout, its success says nothing of a trained policy")
     if args.out is not None:
         from needlesim.plan import atomic_write_text
 
