@@ -10,13 +10,13 @@ import pytest
 from needlesim.anatomy.cohort import (
     CohortRecipe, cohort_dir, cohort_scene_paths, cohort_split, label_checksum, load_recipe, selected_indices,
 )
-from needlesim.anatomy.phantom import tumor_labels, write_subject
+from needlesim.anatomy.phantom import tumor_labels
 from needlesim.anatomy.template import load_template
 from needlesim.anatomy.vesseltree import grow_vessel_tree
 from needlesim.labels import TUMOR, VENTRICLE, VESSEL
 from needlesim.scene import Scene
 
-SMALL = CohortRecipe(name="test", seed=11, n_subjects=3, n_train=1, n_tumors=2)
+SMALL = CohortRecipe(name="test", seed=15, n_subjects=3, n_train=1, n_tumors=2)  # train subject: index 0
 
 
 def test_shipped_recipe_is_the_papers_88_20_68():
@@ -72,7 +72,9 @@ def test_cohort_scene_is_plausible(first_scene):
     assert {VENTRICLE, VESSEL, TUMOR} <= set(np.unique(labels).tolist())
     brain = scene.masks["brain"]
     tumor = labels == TUMOR
-    assert (tumor & brain).sum() > 0.9 * tumor.sum()
+    placement = scene.metadata["tumor"]
+    assert placement["overlap_voxels"] > 0.9 * placement["enhancing_voxels"]  # step 7 (enhancing vs T1 > 0)
+    assert (tumor & brain).sum() > 0.8 * tumor.sum()  # the solid tumor lies (mostly) in the segmented brain
     bs = scene.landmarks["brainstem_centroid"]
     lowest = scene.voxel_to_world(np.argwhere(tumor))[:, 2].min()
     assert lowest > bs[2]
@@ -97,18 +99,31 @@ def test_cohort_cache_is_reused(first_scene, monkeypatch):
     assert label_checksum(path) == label_checksum(path)
 
 
-def test_phantom_files_are_deterministic(first_scene, tmp_path):
-    """Same recipe seed -> byte-identical phantom volumes (prepare's determinism is tested on
-    the toy subject in test_anatomy_pipeline)."""
-    root, path = first_scene
-    i = selected_indices(SMALL, "train")[0]
-    again = write_subject(tmp_path, i + 1, (SMALL.seed, i, 0), load_template(), compress=False)
-    kept = cohort_dir_for(root) / "raw" / "IXI"
-    for new, old in ((again.t1, kept / f"{again.subject}-T1.nii.gz"), (again.aseg, kept / again.subject / "mri" / again.aseg.name),
-                     (again.mra, kept / f"{again.subject}-MRA.nii.gz")):
-        a, b = nib.load(str(new)), nib.load(str(old))
-        assert np.array_equal(np.asanyarray(a.dataobj), np.asanyarray(b.dataobj)), new.name
+def test_phantom_command_writes_the_same_files(first_scene, tmp_path):
+    """``needlesim phantom --cohort`` with the same recipe writes byte-identical volumes
+    (prepare's determinism: the folder test below and the toy subject in test_anatomy_pipeline)."""
+    from dataclasses import asdict
+
+    from needlesim.anatomy.cohort import raw_dirs
+    from needlesim.cli import main
+
+    root, _ = first_scene
+    assert selected_indices(SMALL, "train") == [0]
+    recipe = tmp_path / "recipe.json"
+    recipe.write_text(json.dumps(asdict(SMALL)))
+    out = tmp_path / "synth"
+    assert main(["phantom", str(out), "--cohort", "--recipe", str(recipe), "--subjects", "1", "--quiet"]) == 0
+    new_ixi, new_brats = raw_dirs(out)
+    kept_ixi, kept_brats = raw_dirs(cohort_dir_for(root))
+    assert len(list(new_brats.rglob("*_seg.nii.gz"))) == SMALL.n_tumors  # the whole tumor pool
+    name = "IXI101-Synth-0001"
+    for rel in (f"{name}-T1.nii.gz", f"{name}/mri/aparc.DKTatlas+aseg.deep.mgz", f"{name}-MRA.nii.gz"):
+        a, b = nib.load(str(new_ixi / rel)), nib.load(str(kept_ixi / rel))
+        assert np.array_equal(np.asanyarray(a.dataobj), np.asanyarray(b.dataobj)), rel
         assert np.array_equal(a.affine, b.affine)
+    drawn = next(kept_brats.rglob("*_seg.nii.gz"))
+    same = new_brats / drawn.relative_to(kept_brats)
+    assert np.array_equal(np.asanyarray(nib.load(str(same)).dataobj), np.asanyarray(nib.load(str(drawn)).dataobj))
 
 
 def cohort_dir_for(root):
