@@ -112,7 +112,8 @@ def test_cli_errors_name_the_problem(files, capsys):
     folder, scene_path, sac, _ = files
     assert main(["render", "--scene", str(scene_path), "--plan", str(sac), "--out", str(folder / "x.avi")]) == 2
     assert "--out" in capsys.readouterr().err
-    assert main(["render", "--scene", str(folder / "missing.npz"), "--plan", str(sac), "--out", str(folder / "x.mp4")]) == 2
+    missing = str(folder / "missing.npz")
+    assert main(["render", "--scene", missing, "--plan", str(sac), "--out", str(folder / "x.mp4")]) == 2
     assert "missing.npz" in capsys.readouterr().err
     assert main(["render", "--scene", str(scene_path), "--planner", "straight", "--planner-option", "oops",
                  "--out", str(folder / "x.mp4")]) == 2
@@ -154,3 +155,18 @@ def test_cli_slices_with_a_t1(files, scene):
     out = folder / "slices_t1.png"
     assert main(["slices", "--scene", str(scene_path), "--plan", str(sac), "--t1", str(t1), "--out", str(out)]) == 0
     assert out.is_file()
+
+
+def test_slices_of_a_rotated_affine_use_voxel_coordinates(tmp_path):
+    from needlesim.render.slices import _PlotGrid
+    from needlesim.scene import Scene
+
+    base = small_scene(32)
+    rotation = np.array([[0.0, -1.0, 0.0, 40.0], [1.0, 0.0, 0.0, -5.0], [0.0, 0.0, 1.0, 3.0], [0, 0, 0, 1.0]])
+    scene = Scene.from_labels(base.labels, rotation, masks=base.masks)
+    grid = _PlotGrid(scene.affine, scene.shape)
+    assert not grid.in_mm and grid.unit == "voxel"
+    points = np.array([[10.0, 2.0, 7.0], [-3.0, 4.0, 0.5]])
+    assert np.allclose(grid.to_plot(points), scene.world_to_voxel(points))
+    out = slice_views(scene, [small_plan(scene, 3)], tmp_path / "rotated.png")
+    assert iio.imread(out).ndim == 3

@@ -94,9 +94,7 @@ def add_arrow(scene: Any, start: Sequence[float], end: Sequence[float], width: f
     """Append an arrow of shaft radius ``width`` mm from ``start`` to ``end`` (3,) mm."""
     mujoco = import_mujoco()
     geom = _next_geom(scene, "a marker arrow")
-    mujoco.mjv_initGeom(
-        geom, mujoco.mjtGeom.mjGEOM_ARROW, np.zeros(3), np.zeros(3), np.eye(3).ravel(), np.asarray(rgba, dtype=np.float32)
-    )
-    mujoco.mjv_connector(
-        geom, mujoco.mjtGeom.mjGEOM_ARROW, float(width), np.asarray(start, dtype=np.float64), np.asarray(end, dtype=np.float64)
-    )
+    arrow = mujoco.mjtGeom.mjGEOM_ARROW
+    mujoco.mjv_initGeom(geom, arrow, np.zeros(3), np.zeros(3), np.eye(3).ravel(), np.asarray(rgba, dtype=np.float32))
+    start, end = np.asarray(start, dtype=np.float64), np.asarray(end, dtype=np.float64)
+    mujoco.mjv_connector(geom, arrow, float(width), start, end)

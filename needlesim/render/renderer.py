@@ -147,7 +147,9 @@ class Renderer:
         self._model, self._data, self._gl = model, data, gl
 
     # -- frames ------------------------------------------------------------------------
-    def render(self, path_points: np.ndarray | None = None, tip: Any = None, camera: str | CameraView | None = None) -> np.ndarray:
+    def render(
+        self, path_points: np.ndarray | None = None, tip: Any = None, camera: str | CameraView | None = None
+    ) -> np.ndarray:
         """One frame (H, W, 3) uint8 with the needle along ``path_points`` (M, 3) mm.
 
         ``tip`` (a ``needlesim.kinematics.Pose``) marks the tip and its insertion
@@ -176,7 +178,8 @@ class Renderer:
                 position = np.asarray(path.tip.position, dtype=np.float64)
                 add_sphere(mv_scene, position, style.tip_radius, style.tip)
                 direction = _tip_direction(path.tip)
-                add_arrow(mv_scene, position, position + 4.0 * style.tip_radius * direction, 0.5 * style.tip_radius, style.tip)
+                end = position + 4.0 * style.tip_radius * direction
+                add_arrow(mv_scene, position, end, 0.5 * style.tip_radius, style.tip)
             elif len(points):
                 add_sphere(mv_scene, points[-1], style.tip_radius, style.tip)
         frame = self._gl.render()

@@ -61,7 +61,9 @@ def record_frames(frames: Iterable[np.ndarray], out_path: str | os.PathLike[str]
                 if shape is None:
                     shape = frame.shape
                     if suffix == ".mp4" and (shape[0] % 2 or shape[1] % 2):
-                        raise ValueError(f"MP4 (H.264 yuv420p) needs an even width and height, got {shape[1]}x{shape[0]}")
+                        raise ValueError(
+                            f"MP4 (H.264 yuv420p) needs an even width and height, got {shape[1]}x{shape[0]}"
+                        )
                 writer.append_data(frame)
                 count += 1
         except BaseException:
@@ -76,7 +78,9 @@ def record_frames(frames: Iterable[np.ndarray], out_path: str | os.PathLike[str]
     return out_path
 
 
-def plan_frames(renderer: Renderer, plan: Any, orbit_frames: int = 36, camera: str | CameraView | None = None) -> Iterator[np.ndarray]:
+def plan_frames(
+    renderer: Renderer, plan: Any, orbit_frames: int = 36, camera: str | CameraView | None = None
+) -> Iterator[np.ndarray]:
     """Frames of ``plan``: one per step as the needle grows (``plan.n_steps + 1``), then ``orbit_frames``.
 
     The orbit turns 360 deg about the superior axis with the whole path drawn.
@@ -130,5 +134,7 @@ def record_episode(env: Any, out_path: str | os.PathLike[str], **kwargs: Any) ->
     """
     base = getattr(env, "unwrapped", env)
     if not hasattr(base, "trajectory_plan") or not hasattr(base, "scene"):
-        raise TypeError(f"env must be a needlesim NeedleSteeringEnv (with scene and trajectory_plan), got {type(base).__name__}")
+        raise TypeError(
+            f"env must be a needlesim NeedleSteeringEnv (with scene and trajectory_plan), got {type(base).__name__}"
+        )
     return record_plan(base.scene, base.trajectory_plan(), out_path, **kwargs)
