@@ -91,6 +91,7 @@ class Renderer:
         self._center = np.zeros(3)
         self._fovy = 45.0
         self._last_camera: Any = None
+        self._distances: dict[tuple[CameraView, ...], float] = {}
 
     # -- lazy set-up -----------------------------------------------------------------
     @property
@@ -190,7 +191,12 @@ class Renderer:
         """Camera distance (mm) that shows the whole scene in each of ``views`` (before zoom)."""
         if self._cloud is None:
             self._ensure()
-        return fit_distance(self._cloud, views, self._fovy, self.width / self.height, self._center)
+        key = tuple(views)
+        if key not in self._distances:
+            if len(self._distances) >= 256:
+                self._distances.clear()
+            self._distances[key] = fit_distance(self._cloud, key, self._fovy, self.width / self.height, self._center)
+        return self._distances[key]
 
     def orbit_views(self, n: int, start: str | CameraView | None = None) -> list[CameraView]:
         """``n`` views turning 360 deg about the superior axis at one fixed distance.
