@@ -34,7 +34,10 @@ def brain_surface(scene: Any, downsample: int = 2) -> Any | None:
     """The brain-mask surface of ``scene`` as a trimesh.Trimesh in scene mm, or None without a mask.
 
     The mask is subsampled by ``downsample`` voxels along each axis first: the surface is
-    drawn translucent, so 2 mm detail is plenty and marching cubes runs 8x faster.
+    drawn translucent, so 2 mm detail is plenty and marching cubes runs 8x faster. Ten
+    Taubin iterations (volume-preserving) then smooth away the voxel steps. The surface
+    is only drawn; the structures' meshes are drawn as they are, exactly what collision
+    and clearance use.
     """
     masks = getattr(scene, "masks", None) or {}
     mask = masks.get("brain")
@@ -50,7 +53,11 @@ def brain_surface(scene: Any, downsample: int = 2) -> Any | None:
     if step > 1:
         mask = mask[::step, ::step, ::step]
         affine = affine @ np.diag([step, step, step, 1.0])
-    return mesh_from_mask(mask, affine)
+    import trimesh
+
+    surface = mesh_from_mask(mask, affine)
+    trimesh.smoothing.filter_taubin(surface, iterations=10)
+    return surface
 
 
 def decimate_to_budget(meshes: Sequence[VisualMesh], max_triangles: int | None) -> list[VisualMesh]:
