@@ -9,7 +9,7 @@ from needlesim.evaluation.metrics import (
     MetricsConfig, bevel_flips, length_with_label, plan_metrics, shortest_reach_length, total_roll_deg,
     total_rotation_deg,
 )
-from needlesim.kinematics import IDENTITY_QUATERNION, Pose, step
+from needlesim.kinematics import INSERTION_QUATERNION, Pose, step
 from needlesim.labels import TUMOR, VENTRICLE, VESSEL
 from needlesim.plan import Plan
 from needlesim.scene import Scene
@@ -18,8 +18,8 @@ from needlesim.synthetic import box_labels, sheet_labels, sphere_labels
 SHAPE = (64, 64, 64)
 
 
-def make_plan(start, rolls, *, kappa=0.01, target=(0.0, 0.0, 0.0), quaternion=IDENTITY_QUATERNION, **kwargs):
-    """A kinematically exact plan from ``start`` (tip along +z for the identity quaternion)."""
+def make_plan(start, rolls, *, kappa=0.01, target=(0.0, 0.0, 0.0), quaternion=INSERTION_QUATERNION, **kwargs):
+    """A kinematically exact plan from ``start`` in the insertion frame (tip along -z)."""
     pose = Pose(start, quaternion)
     poses = [pose.as_array()]
     for roll in rolls:
@@ -40,7 +40,7 @@ def scene():
 
 
 def test_straight_50_mm_path_has_length_50_and_no_rotation(scene):
-    plan = make_plan((47.0, 32.0, 2.0), [0.0] * 10, kappa=0.0, target=(47.0, 32.0, 52.0))
+    plan = make_plan((47.0, 32.0, 62.0), [0.0] * 10, kappa=0.0, target=(47.0, 32.0, 12.0))
     row = plan_metrics(scene, plan, valid=True)
     assert row["path_length_mm"] == 50.0
     assert row["n_steps"] == 10
@@ -49,13 +49,13 @@ def test_straight_50_mm_path_has_length_50_and_no_rotation(scene):
     assert row["bevel_flips"] == 0
     assert row["final_distance_to_target_mm"] == pytest.approx(0.0, abs=1e-9)
     assert row["success"] is True
-    assert row["shortest_feasible_length_mm"] == pytest.approx(50.0)
+    assert row["shortest_feasible_length_mm"] == pytest.approx(45.0)  # into the 5 mm target sphere
     assert row["reachable"] is True
 
 
 def test_length_inside_a_known_tumor_box(scene):
     # Nearest-voxel labels: voxels z = 40..49 cover z in [39.5, 49.5): 10 mm of the column.
-    plan = make_plan((47.0, 32.0, 2.0), [0.0] * 12, kappa=0.0, target=(47.0, 32.0, 45.0))
+    plan = make_plan((47.0, 32.0, 62.0), [0.0] * 12, kappa=0.0, target=(47.0, 32.0, 45.0))
     row = plan_metrics(scene, plan, valid=False, config=MetricsConfig(points_per_step=16))
     assert row["length_inside_tumor_mm"] == pytest.approx(10.0, abs=5.0 / 16)
     fine = length_with_label(scene, np.linspace((47.0, 32.0, 0.0), (47.0, 32.0, 60.0), 6001), TUMOR)
@@ -66,7 +66,7 @@ def test_length_inside_a_known_tumor_box(scene):
 def test_min_clearance_matches_the_analytic_distance(scene):
     # The column x = 47 passes 15 mm from the ball's centre; the marching-cubes surface of a
     # radius-8 voxel ball lies about 8.5 mm out, and the vessel sheet's surface at x = 10.5.
-    plan = make_plan((47.0, 32.0, 2.0), [0.0] * 12, kappa=0.0, target=(47.0, 32.0, 45.0))
+    plan = make_plan((47.0, 32.0, 62.0), [0.0] * 12, kappa=0.0, target=(47.0, 32.0, 45.0))
     row = plan_metrics(scene, plan, valid=True)
     assert row["min_ventricle_distance_mm"] == pytest.approx(15.0 - 8.5, abs=0.3)
     assert row["min_vessel_distance_mm"] == pytest.approx(47.0 - 10.5, abs=1e-6)
@@ -76,7 +76,7 @@ def test_min_clearance_matches_the_analytic_distance(scene):
 
 def test_swept_clearance_sees_the_arc_between_step_ends(scene):
     # A path crossing the ventricle must report a negative clearance.
-    plan = make_plan((32.0, 32.0, 2.0), [0.0] * 10, kappa=0.0, target=(32.0, 32.0, 52.0))
+    plan = make_plan((32.0, 32.0, 62.0), [0.0] * 10, kappa=0.0, target=(32.0, 32.0, 12.0))
     row = plan_metrics(scene, plan, valid=False)
     assert row["min_ventricle_distance_mm"] < -7.0
     assert row["success"] is False
@@ -97,7 +97,7 @@ def test_total_rotation_and_flips_follow_the_paper_definition():
 
 def test_rotation_of_a_real_plan_uses_its_bevel_angles(scene):
     rolls = [0.5, 0.0, math.pi, 0.0, -0.5]
-    plan = make_plan((47.0, 32.0, 2.0), rolls, target=(47.0, 32.0, 30.0))
+    plan = make_plan((47.0, 32.0, 62.0), rolls, target=(47.0, 32.0, 30.0))
     row = plan_metrics(scene, plan, valid=False)
     expected = np.degrees(np.abs(np.diff(plan.actions)).sum())
     assert row["total_rotation_deg"] == pytest.approx(expected)
@@ -139,7 +139,7 @@ def test_shortest_reach_length_is_achieved_by_the_kinematics():
 
 
 def test_unreachable_target_is_flagged(scene):
-    plan = make_plan((47.0, 32.0, 2.0), [0.0], target=(47.0, 32.0, -40.0))  # behind the tip
+    plan = make_plan((47.0, 32.0, 62.0), [0.0], target=(47.0, 32.0, 90.0))  # behind the tip
     row = plan_metrics(scene, plan, valid=False)
     assert row["reachable"] is False
     assert row["shortest_feasible_length_mm"] > 150.0
@@ -150,3 +150,42 @@ def test_bad_config_raises():
         MetricsConfig(points_per_step=0)
     with pytest.raises(ValueError, match="flip_threshold_deg"):
         MetricsConfig(flip_threshold_deg=200.0)
+
+
+def _beam_search_reaches(start, target, radius=5.0, width=400, rolls=24):
+    """Whether a beam search over the real needle kinematics (5 mm steps, kappa 0.01, 30 steps)
+    gets the tip inside the target sphere. Beams are ranked by the arc-then-line length left
+    (states whose target lies inside their turning circle last)."""
+    from needlesim.kinematics import rotate_vectors, step_batch
+
+    bend = 100.0
+    angles = np.linspace(-math.pi, math.pi, rolls, endpoint=False)
+    positions, quaternions = np.asarray(start, float)[None], np.array([INSERTION_QUATERNION], float)
+    for _ in range(30):
+        n = len(positions)
+        positions, quaternions = step_batch(np.repeat(positions, rolls, 0), np.repeat(quaternions, rolls, 0),
+                                            np.tile(angles, n), 5.0, 1.0 / bend)
+        if np.linalg.norm(positions - target, axis=1).min() <= radius:
+            return True
+        heading = rotate_vectors(quaternions, np.array([0.0, 0.0, 1.0]))
+        offset = target - positions
+        x = (offset * heading).sum(axis=1)
+        y = np.linalg.norm(offset - x[:, None] * heading, axis=1)
+        centre = np.hypot(x, y - bend)
+        angle = np.mod(np.arctan2(y - bend, x) - np.arccos(np.minimum(bend / centre, 1.0)) + math.pi / 2, 2 * math.pi)
+        score = np.where(centre >= bend, bend * angle + np.sqrt(np.maximum(centre**2 - bend**2, 0.0)),
+                         1e4 + bend - centre)
+        keep = np.argsort(score)[:width]
+        positions, quaternions = positions[keep], quaternions[keep]
+    return False
+
+
+@pytest.mark.parametrize("offset", [(0, 0, -60), (20, 0, -60), (0, 20, -25), (15, 15, -100), (0, 0, 20),
+                                    (70, 0, -70), (45, 0, -40)])
+def test_reachability_agrees_with_a_search_over_the_kinematics(offset):
+    from needlesim.evaluation.metrics import problem_reach_length
+
+    start = np.array([0.0, 0.0, 100.0])
+    target = start + np.asarray(offset, float)
+    reachable = problem_reach_length(start, target, 5.0) <= 150.0
+    assert _beam_search_reaches(start, target) == reachable

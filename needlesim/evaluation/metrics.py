@@ -13,8 +13,9 @@ Paper definitions:
 Extras: success (valid, i.e. re-checked without contact, and ending inside the target
 sphere), final distance to the target, minimum clearance per obstacle structure, the number
 of bevel flips (successive bevel angles differing by more than 90 degrees, wrapped to
-[-180, 180)), the total roll (the same sum over wrapped changes), and the length of the shortest curvature-bounded path from the start pose to the
-target, which says whether the target was reachable at all within the maximum insertion depth.
+[-180, 180)), the total roll (the same sum over wrapped changes), and the length of the
+shortest curvature-bounded path from the start (insertion frame) into the target sphere,
+which says whether the target was reachable at all within the maximum insertion depth.
 """
 
 from __future__ import annotations
@@ -120,23 +121,65 @@ def final_distance(plan: Plan) -> float:
     return float(np.linalg.norm(plan.positions[-1] - plan.target))
 
 
-def _cc_length(x: float, y: float, radius: float) -> float:
-    """Planar length of the turn-right-then-left path to (x, y) inside the left turning circle."""
-    from scipy.optimize import brentq
+def _cs_lengths(x: np.ndarray, y: np.ndarray, radius: float) -> np.ndarray:
+    """Planar arc-then-tangent lengths to points (x, y), y >= 0, from the origin heading +x;
+    NaN for points inside the left turning circle (centre (0, radius)), which it cannot reach."""
+    centre_distance = np.hypot(x, y - radius)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        tangent = np.sqrt(centre_distance**2 - radius**2)
+        psi = np.arctan2(y - radius, x) - np.arccos(np.minimum(radius / centre_distance, 1.0))
+    arc = np.mod(psi + math.pi / 2.0, 2.0 * math.pi)
+    arc = np.where(arc > 2.0 * math.pi - 1e-12, 0.0, arc)
+    return np.where(centre_distance >= radius, radius * arc + tangent, np.nan)
 
-    q = np.array([x, y])
-    c1 = np.array([0.0, -radius])
 
-    def second_centre(alpha: float) -> np.ndarray:
-        return c1 + 2.0 * radius * np.array([math.sin(alpha), math.cos(alpha)])
+def _cc_lengths(x: np.ndarray, y: np.ndarray, radius: float, samples: int = 721) -> np.ndarray:
+    """Planar lengths of the shortest two-arc paths (either turn first) to points (x, y).
 
-    alpha = brentq(lambda a: float(np.linalg.norm(q - second_centre(a))) - radius, 0.0, math.pi, xtol=1e-12)
-    c2 = second_centre(alpha)
-    p1 = c1 + radius * np.array([math.sin(alpha), math.cos(alpha)])
-    start = math.atan2(p1[1] - c2[1], p1[0] - c2[0])
-    end = math.atan2(q[1] - c2[1], q[0] - c2[0])
-    beta = (end - start) % (2.0 * math.pi)  # counter-clockwise on the second circle
-    return radius * (alpha + beta)
+    The tip turns by ``alpha`` on a first circle, then the opposite way on a second circle of
+    the same radius through the point; ``alpha`` is found on a grid of ``samples`` angles
+    with linear interpolation of the sign change (length error well below 0.01 mm).
+    """
+    q = np.stack([x, y], axis=1)[:, None, :]  # (N, 1, 2)
+    grid = np.linspace(0.0, 2.0 * math.pi, samples)
+    best = np.full(len(x), np.inf)
+    for first in (-1.0, 1.0):  # -1: right (clockwise) first, +1: left first
+        c1 = np.array([0.0, first * radius])
+        offsets = np.stack([np.sin(grid), -first * np.cos(grid)], axis=1)  # (S, 2)
+        centres = c1 + 2.0 * radius * offsets
+        gap = np.hypot(q[:, :, 0] - centres[None, :, 0], q[:, :, 1] - centres[None, :, 1]) - radius  # (N, S)
+        lo, hi = gap[:, :-1], gap[:, 1:]
+        rows, cols = np.nonzero((lo <= 0) & (hi > 0) | (lo >= 0) & (hi < 0))
+        if rows.size == 0:
+            continue
+        t = lo[rows, cols] / np.where(lo[rows, cols] == hi[rows, cols], 1.0, lo[rows, cols] - hi[rows, cols])
+        alpha = grid[cols] + t * (grid[1] - grid[0])
+        unit = np.stack([np.sin(alpha), -first * np.cos(alpha)], axis=1)
+        p1 = c1 + radius * unit
+        c2 = c1 + 2.0 * radius * unit
+        end = q[rows, 0]
+        turn = -first * (np.arctan2(end[:, 1] - c2[:, 1], end[:, 0] - c2[:, 0])
+                         - np.arctan2(p1[:, 1] - c2[:, 1], p1[:, 0] - c2[:, 0]))
+        np.minimum.at(best, rows, radius * (alpha + np.mod(turn, 2.0 * math.pi)))
+    return best
+
+
+def reach_lengths(position: np.ndarray, direction: np.ndarray, targets: np.ndarray, kappa: float) -> np.ndarray:
+    """:func:`shortest_reach_length` for many targets (N, 3) at once, (N,) mm."""
+    position = np.asarray(position, dtype=np.float64)
+    direction = np.asarray(direction, dtype=np.float64)
+    direction = direction / np.linalg.norm(direction)
+    offsets = np.atleast_2d(np.asarray(targets, dtype=np.float64)) - position
+    x = offsets @ direction
+    y = np.linalg.norm(offsets - x[:, None] * direction, axis=1)
+    if kappa <= 0:
+        return np.where((y < 1e-9) & (x >= 0), x, np.inf)
+    radius = 1.0 / kappa
+    lengths = _cs_lengths(x, y, radius)
+    inside = np.isnan(lengths)
+    if inside.any():
+        lengths[inside] = _cc_lengths(x[inside], y[inside], radius)
+    return lengths
 
 
 def shortest_reach_length(position: np.ndarray, direction: np.ndarray, target: np.ndarray, kappa: float) -> float:
@@ -144,35 +187,41 @@ def shortest_reach_length(position: np.ndarray, direction: np.ndarray, target: n
 
     The final direction is free. The path lies in the plane of the start direction and the
     target: an arc then a straight segment when the target lies outside the turning circle
-    (radius 1/kappa; exact), else a right-then-left pair of arcs (a feasible upper bound).
-    A bevel-tip needle reaches any curvature up to ``kappa`` by rolling (duty cycling).
-    Obstacles are ignored. ``kappa = 0`` allows only the straight ray (``inf`` off it).
+    (radius 1/kappa; exact), else the shorter two-arc path turning one way then the other
+    (an upper bound on the shortest length). A bevel-tip needle reaches any curvature up to
+    ``kappa`` by rolling (duty cycling). Obstacles are ignored. ``kappa = 0`` allows only the
+    straight ray (``inf`` off it).
     """
-    position = np.asarray(position, dtype=np.float64)
-    direction = np.asarray(direction, dtype=np.float64)
-    direction = direction / np.linalg.norm(direction)
-    offset = np.asarray(target, dtype=np.float64) - position
-    x = float(offset @ direction)
-    y = float(np.linalg.norm(offset - x * direction))
-    if kappa <= 0:
-        return x if (y < 1e-9 and x >= 0) else math.inf
-    radius = 1.0 / kappa
-    centre_distance = math.hypot(x, y - radius)
-    if centre_distance >= radius:
-        tangent = math.sqrt(max(centre_distance * centre_distance - radius * radius, 0.0))
-        psi = math.atan2(y - radius, x) - math.acos(min(radius / centre_distance, 1.0))
-        arc = (psi + math.pi / 2.0) % (2.0 * math.pi)
-        if arc > 2.0 * math.pi - 1e-12:
-            arc = 0.0
-        return radius * arc + tangent
-    return _cc_length(x, y, radius)
+    return float(reach_lengths(position, direction, np.asarray(target, dtype=np.float64)[None], kappa)[0])
 
 
-def problem_reach_length(start: np.ndarray, target: np.ndarray, kappa: float = DEFAULT_KAPPA) -> float:
-    """:func:`shortest_reach_length` from ``start`` in the paper's insertion frame (pointing
-    inferior): a property of the problem, the same for every planner (mm)."""
-    direction = tip_direction(Pose(np.asarray(start, dtype=np.float64), INSERTION_QUATERNION))
-    return shortest_reach_length(start, direction, target, kappa)
+def sphere_points(centre: np.ndarray, radius: float, n: int = 96) -> np.ndarray:
+    """``n`` points spread evenly over a sphere's surface (Fibonacci lattice), (n, 3) mm."""
+    i = np.arange(n) + 0.5
+    polar = np.arccos(1.0 - 2.0 * i / n)
+    azimuth = math.pi * (1.0 + math.sqrt(5.0)) * i
+    unit = np.stack([np.cos(azimuth) * np.sin(polar), np.sin(azimuth) * np.sin(polar), np.cos(polar)], axis=1)
+    return np.asarray(centre, dtype=np.float64) + radius * unit
+
+
+def problem_reach_length(start: np.ndarray, target: np.ndarray, target_radius: float = 5.0,
+                         kappa: float = DEFAULT_KAPPA) -> float:
+    """Length (mm) of the shortest curvature-bounded path from ``start``, in the paper's
+    insertion frame (pointing inferior), into the target sphere: a property of the problem,
+    the same for every planner.
+
+    A path into a ball crosses its surface first, so this is the least
+    :func:`shortest_reach_length` over the surface: 96 points about 1.6 mm apart on a 5 mm
+    sphere, the point nearest the start and the centre; 0 when the start lies inside.
+    """
+    start = np.asarray(start, dtype=np.float64)
+    target = np.asarray(target, dtype=np.float64)
+    if np.linalg.norm(start - target) <= target_radius:
+        return 0.0
+    direction = tip_direction(Pose(start, INSERTION_QUATERNION))
+    nearest = target + target_radius * (start - target) / np.linalg.norm(start - target)
+    points = np.vstack([target, nearest, sphere_points(target, target_radius)])
+    return float(reach_lengths(start, direction, points, kappa).min())
 
 
 def clearance_metrics(scene: object, points: np.ndarray) -> dict[str, float | str]:
@@ -207,7 +256,7 @@ def plan_metrics(scene: object, plan: Plan, *, valid: bool, config: MetricsConfi
     start position in the insertion frame under ``config.kappa``, whatever the planner did.
     """
     points = plan.dense_points(int(config.points_per_step))
-    reach = problem_reach_length(plan.positions[0], plan.target, config.kappa)
+    reach = problem_reach_length(plan.positions[0], plan.target, plan.target_radius, config.kappa)
     distance = final_distance(plan)
     row: dict[str, float | int | bool | str] = {
         "n_steps": plan.n_steps,
@@ -219,7 +268,7 @@ def plan_metrics(scene: object, plan: Plan, *, valid: bool, config: MetricsConfi
         "final_distance_to_target_mm": distance,
         "bevel_flips": bevel_flips(plan.actions, config.flip_threshold_deg),
         "shortest_feasible_length_mm": reach,
-        "reachable": bool(reach - plan.target_radius <= config.max_insertion_depth),
+        "reachable": bool(reach <= config.max_insertion_depth),
         "success": bool(valid and distance <= plan.target_radius + config.success_tolerance),
     }
     row.update(clearance_metrics(scene, points))
