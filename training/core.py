@@ -217,6 +217,8 @@ def train(opts: RunOptions) -> RunResult:
     out.mkdir(parents=True, exist_ok=True)
     needle = envs.is_needle_env(cfg.env_id)
     env = envs.make_vec_env(cfg, opts.train_scenes if needle else None, opts.seed)
+    if needle:
+        envs.preload_scenes(env, opts.progress, "loading training scenes")
     env_cfg = envs.env_config(cfg).to_dict() if needle else None
     if opts.resume:
         model = _resume_model(opts, env)
@@ -271,6 +273,7 @@ def _evaluate_and_record(model: BaseAlgorithm, opts: RunOptions, out: Path) -> d
     """Held-out evaluation (JSON + printed table) and the MP4 of a few episodes."""
     env = envs.make_env(opts.config, opts.eval_scenes)
     check_spaces(model, env, "trained model")
+    envs.preload_scenes(env, opts.progress, "loading held-out scenes")
     starts = sample_eval_starts(env, opts.eval_starts)
     t0 = time.perf_counter()
     report, plans = heldout_evaluation(model, env, starts)

@@ -88,6 +88,22 @@ def make_env(config: TrainConfig, scenes: Sequence[Path] | None) -> gym.Env:
     return gym.wrappers.TimeLimit(env, max_episode_steps=max_steps)
 
 
+def preload_scenes(env: gym.Env | VecEnv, progress: bool = True, desc: str = "loading scenes") -> None:
+    """Load every scene of a needle env (or of a DummyVecEnv's first env) now, with a progress bar.
+
+    A 256^3 scene takes seconds to load (meshes, FCL trees, clearance grid); loading them up
+    front keeps that out of the training progress bar's rate and ETA. The scenes are cached per
+    process, so the other envs of a DummyVecEnv reuse them.
+    """
+    from tqdm.auto import tqdm
+
+    first = env.envs[0] if isinstance(env, DummyVecEnv) else env
+    base = first.unwrapped
+    for i in tqdm(range(base.n_scenes), desc=desc, unit="scene", disable=not progress):
+        base.get_scene(i)
+        base.start_region(i)
+
+
 def make_vec_env(config: TrainConfig, scenes: Sequence[Path] | None, seed: int,
                  n_envs: int | None = None) -> VecEnv:
     """``n_envs`` Monitor-wrapped envs in a DummyVecEnv (fastest on 2 cores, see DESIGN.md), seeded."""
