@@ -76,7 +76,7 @@ def test_cli_renders_a_plan_video_and_a_frame(files):
     assert iio.imread(video).shape == (6 + 1 + 3, 120, 160, 3)
     frame = folder / "frame.png"
     assert main(["render", "--scene", str(scene_path), "--plan", str(sac), "--out", str(frame),
-                 "--width", "160", "--height", "120", "--camera", "anterior"]) == 0
+                 "--width", "160", "--height", "120", "--camera", "anterior", "--zoom", "1.5", "--no-brain"]) == 0
     assert iio.imread(frame).shape == (120, 160, 3)
 
 

@@ -69,6 +69,19 @@ def _add_view_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--height", type=int, default=480, help="frame height in pixels (default 480)")
     parser.add_argument("--max-triangles", type=int, default=100_000,
                         help="decimate the meshes to about this many triangles (default 100000; 0 keeps all)")
+    parser.add_argument("--zoom", type=float, default=1.0, help="move the camera closer (> 1) or away (< 1)")
+    parser.add_argument("--no-brain", action="store_true", help="leave out the translucent brain surface")
+
+
+def _view_and_style(args: argparse.Namespace) -> tuple[Any, Any]:
+    """The ``CameraView`` and ``RenderStyle`` the view options ask for."""
+    from dataclasses import replace
+
+    from .camera import resolve_view
+    from .style import RenderStyle
+
+    view = replace(resolve_view(args.camera), zoom=float(args.zoom))
+    return view, RenderStyle(show_brain=not args.no_brain)
 
 
 def _guarded(handler: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
@@ -152,37 +165,40 @@ def _render(args: argparse.Namespace) -> int:
                 raise ValueError("--save-plan takes one --planner; run them one at a time to save each")
             plans[0].save_json(args.save_plan)
             print(f"wrote {args.save_plan}")
+    view, style = _view_and_style(args)
     started = time.perf_counter()
     if len(plans) > 1:
         if suffix != ".png":
             raise ValueError(f"comparing {len(plans)} plans writes a PNG; --out {out} must end with .png")
         from .compare import compare_plans
 
-        compare_plans(scene, plans, out, args.camera, args.width, args.height, max_triangles=max_triangles)
+        compare_plans(scene, plans, out, view, args.width, args.height, max_triangles=max_triangles, style=style)
         print(f"wrote {out}: {len(plans)} plans in {time.perf_counter() - started:.1f} s")
         return 0
     plan = plans[0]
     if suffix == ".png":
-        _write_frame(scene, plan, out, args, max_triangles)
+        _write_frame(scene, plan, out, args, view, style, max_triangles)
         print(f"wrote {out} in {time.perf_counter() - started:.1f} s")
         return 0
     from .video import record_plan
 
     record_plan(scene, plan, out, args.fps, args.orbit_frames, args.width, args.height,
-                camera=args.camera, max_triangles=max_triangles)
+                camera=view, max_triangles=max_triangles, style=style)
     frames = plan.n_steps + 1 + max(args.orbit_frames, 0)
     elapsed = time.perf_counter() - started
     print(f"wrote {out}: {frames} frames {args.width}x{args.height} at {args.fps:g} fps in {elapsed:.1f} s")
     return 0
 
 
-def _write_frame(scene: Any, plan: Any, out: Path, args: argparse.Namespace, max_triangles: int | None) -> None:
+def _write_frame(
+    scene: Any, plan: Any, out: Path, args: argparse.Namespace, view: Any, style: Any, max_triangles: int | None
+) -> None:
     import imageio.v3 as iio
 
     from .atomic import atomic_output
     from .renderer import Renderer
 
-    with Renderer(scene, args.width, args.height, args.camera, max_triangles,
+    with Renderer(scene, args.width, args.height, view, max_triangles, style=style,
                   target=plan.target, frame_points=plan.positions) as renderer:
         frame = renderer.render(plan.dense_points(renderer.style.points_per_step), tip=plan.pose(plan.n_steps))
     with atomic_output(out) as tmp:
