@@ -88,10 +88,24 @@ def _status_table(plans: pd.DataFrame, order: Sequence[str]) -> pd.DataFrame:
     return table.reindex([p for p in order if p in table.index])
 
 
+def _reachable_mask(plans: pd.DataFrame) -> pd.Series:
+    """Rows whose problem is geometrically reachable (a property of the problem, so the flag of
+    any planner's row for that scene and start, error rows having none)."""
+    flags = plans["reachable"].map(lambda v: str(v).strip().lower() in ("true", "1", "1.0"))
+    problem = plans["scene_id"].astype(str) + "/" + plans["start_index"].astype(str)
+    return problem.map(flags.groupby(problem).any())
+
+
 def _success_table(plans: pd.DataFrame, order: Sequence[str]) -> pd.DataFrame:
+    """Success rate with Wilson interval over every problem and over the reachable ones."""
     rates = success_rates(plans).set_index("planner")
-    reach = plans.groupby("planner")["reachable"].apply(lambda s: float(pd.to_numeric(s, errors="coerce").mean()))
-    rates["reachable_share"] = reach
+    reachable = plans[_reachable_mask(plans)]
+    on_reachable = success_rates(reachable).set_index("planner") if len(reachable) else None
+    for column in ("n", "successes", "rate", "ci_low", "ci_high"):
+        name = f"reachable_{column}"
+        rates[name] = on_reachable[column] if on_reachable is not None else math.nan
+    rates["reachable_n"] = rates["reachable_n"].fillna(0).astype(int)
+    rates["reachable_successes"] = rates["reachable_successes"].fillna(0).astype(int)
     return rates.reindex([p for p in order if p in rates.index])
 
 
@@ -187,12 +201,18 @@ def _report_text(plans: pd.DataFrame, rows: pd.DataFrame, order: Sequence[str], 
             "use every row",
             "- paper: 68 test volumes x 10 starts = 680 trajectories per planner "
             "(FNPG-NH, section IV, Tables I-V)", ""]
+    per_problem = _reachable_mask(plans).groupby([plans["scene_id"], plans["start_index"]]).first()
+    reachable_problems, problems = int(per_problem.sum()), len(per_problem)
     out += ["## Success", "", "Success = the plan passed `needlesim.validation.validate_plan` (reaches the 5 mm "
             "target sphere without touching a ventricle or vessel and within 150 mm). Wilson 95 % intervals. "
-            "`reachable_share` is the share of starts from which the target is geometrically reachable under the "
-            "curvature bound within 150 mm (obstacles ignored).", "",
-            markdown_table(success, decimals={"rate": 3, "ci_low": 3, "ci_high": 3, "reachable_share": 3},
+            "The `reachable_*` columns restrict to the problems whose target sphere is geometrically reachable "
+            "from the start (insertion frame, curvature <= 0.01 /mm, 150 mm, obstacles ignored; "
+            "`shortest_feasible_length_mm`): no bevel-tip needle can succeed on the others (the rigid "
+            "`straight` reference is re-aimed, so it can).", "",
+            markdown_table(success, decimals={c: 3 for c in ("rate", "ci_low", "ci_high", "reachable_rate",
+                                                               "reachable_ci_low", "reachable_ci_high")},
                            index_label="planner"),
+            f"Problems with a reachable target: {reachable_problems} of {problems}.", "",
             _cochran_sentence(cochran), "",
             "Plan status counts:", "", markdown_table(_status_table(plans, order), index_label="planner"), ""]
     by_metric = {c.metric: c for c in comparisons}
