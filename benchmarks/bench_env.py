@@ -39,7 +39,8 @@ def pick_scene(path: str | None) -> tuple[object, str]:
 
 
 def env_rate(env, actions: np.ndarray, seed: int = 0) -> tuple[float, int]:
-    """(steps per second, episodes) of ``env`` over ``actions``, resets included."""
+    """(steps per second, episodes) of ``env`` over ``actions``, resets included (the
+    same seed every call, so every repeat replays the same episodes)."""
     env.reset(seed=seed)
     episodes = 0
     start = time.perf_counter()
@@ -95,6 +96,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=10_000, help="env steps per measurement")
     parser.add_argument("--sac-steps", type=int, default=400, help="SAC steps (with updates) to time")
     parser.add_argument("--modes", default="paper,goal,full", help="observation modes to time")
+    parser.add_argument("--repeats", type=int, default=5, help="interleaved repeats of each measurement")
     args = parser.parse_args()
 
     import gymnasium as gym
@@ -114,24 +116,30 @@ def main() -> None:
     warm.step(actions[0])  # builds FCL objects, grids and the start region once
     print(f"  load + first-use build: {time.perf_counter() - t0:.1f} s")
 
-    rows = []
+    # Every measurement runs `--repeats` times, interleaved round-robin so that load from
+    # other processes on these shared cores hits them alike; best and median are printed.
+    runs: dict[str, tuple] = {}
     for mode in args.modes.split(","):
         env = NeedleSteeringEnv([scene], EnvConfig(observation=mode))
-        rate, episodes = env_rate(env, actions)
-        rows.append((f"NeedleSteeringEnv.step, observation={mode!r}", rate, episodes))
+        runs[f"NeedleSteeringEnv.step, observation={mode!r}"] = (env_rate, env)
     made = gym.make("needlesim/NeedleSteering-v0", scenes=[scene])
-    rate, episodes = env_rate(made, actions)
-    rows.append(("gymnasium.make(...) with TimeLimit wrappers, 'paper'", rate, episodes))
-    core = core_rate(NeedleSteeringEnv([scene]), actions)
+    runs["gymnasium.make(...) with TimeLimit wrappers, 'paper'"] = (env_rate, made)
+    runs["baseline: kinematics.step + collision.check_step only"] = (core_rate, NeedleSteeringEnv([scene]))
+    rates: dict[str, list[float]] = {label: [] for label in runs}
+    chunk = actions[: max(1, args.steps // args.repeats)]
+    for _ in range(args.repeats):
+        for label, (measure, env) in runs.items():
+            result = measure(env, chunk)
+            rates[label].append(result[0] if isinstance(result, tuple) else result)
     sac = sac_rate([scene], args.sac_steps)
 
-    print(f"\n{'measurement':58s} {'steps/s':>10s}  episodes")
-    for label, rate, episodes in rows:
-        print(f"{label:58s} {rate:10.0f}  {episodes}")
-    print(f"{'baseline: kinematics.step + collision.check_step only':58s} {core:10.0f}")
-    print(f"{'baseline: SB3 SAC (256x256, batch 256, 1 update/step)':58s} {sac:10.1f}")
+    print(f"\n{'measurement (steps/s)':58s} {'best':>8s} {'median':>8s}")
+    for label, values in rates.items():
+        print(f"{label:58s} {max(values):8.0f} {float(np.median(values)):8.0f}")
+    print(f"{'baseline: SB3 SAC (256x256, batch 256, 1 update/step)':58s} {sac:8.1f}")
+    rows = [(label, max(values)) for label, values in rates.items()]
     paper = rows[0][1]
-    print(f"\nenv ('paper') is {paper / sac:.0f}x faster than SAC consumes steps; "
+    print(f"\nenv ('paper', best) is {paper / sac:.0f}x faster than SAC consumes steps; "
           f"target >= 5000 steps/s: {'met' if paper >= 5000 else 'NOT met'} on this run")
 
 
