@@ -48,7 +48,7 @@ PAPER_TABLE_V = {  # computation time (s): 25%, median, 75%, mean, min  (paper, 
 }
 
 
-def _per_call(functions: dict[str, Callable[[], Any]], calls: int, rounds: int = 7) -> dict[str, float]:
+def _per_call(functions: dict[str, Callable[[], Any]], calls: int, rounds: int = 14) -> dict[str, float]:
     """Seconds per call of each function: the best of ``rounds`` interleaved rounds of
     ``calls // rounds`` calls (the minimum is the least disturbed by other processes)."""
     best = {name: math.inf for name in functions}
@@ -215,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--time-limit", type=float, default=10.0, help="OMPL time limit per plan, s")
     parser.add_argument("--planners", default="straight,rrt,rrt-volume,est,kpiece,sac,ppo,ddpg",
                         help="comma-separated planners; rrt-volume = RRT bounded by the whole volume")
-    parser.add_argument("--calls", type=int, default=3000, help="calls per callback timing")
+    parser.add_argument("--calls", type=int, default=7000, help="calls per callback timing")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, help="also write the results as JSON")
     parser.add_argument("--no-stand-in", action="store_true",

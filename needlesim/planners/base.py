@@ -41,6 +41,7 @@ __all__ = [
     "no_plan",
     "resolve_start",
     "resolve_target",
+    "prepare_scene",
     "start_problem",
     "target_problem",
     "turning_gap",
@@ -225,6 +226,19 @@ def target_problem(
                 f"{np.round(direction, 3).tolist()} (it would need to bend more sharply than the needle can)"
             )
     return None
+
+
+def prepare_scene(scene: "Scene", pose: Pose) -> None:
+    """Build the scene's lazy collision structures before a timed plan.
+
+    The FCL BVH of each obstacle mesh is built by the first collision query on a scene
+    (0.03-3 s, DESIGN.md); like the meshes themselves it is scene preparation, not
+    planning, so every planner calls this before its clock starts. ``pose`` must be a
+    valid start (:func:`start_problem` passed).
+    """
+    from needlesim.collision import check_step
+
+    check_step(scene, pose, 0.0)
 
 
 # ---------------------------------------------------------------------------- outputs

@@ -13,9 +13,11 @@ used; every difference is listed in the error (``training.loading.SpaceMismatchE
 SB3 ``.zip`` files hold pickled Python objects: load only models you trust.
 
 Timing: ``computation_time`` is the reset plus the rollout (every ``model.predict`` and
-``env.step``), the analogue of the RRT's problem set-up plus solve. Loading the model and
-building the environment's per-scene caches (clearance grid) happen once, before the first
-plan, and are not counted, as the scene's collision meshes are not counted for RRT.
+``env.step``), the analogue of the RRT's problem set-up plus solve. Loading the model,
+building the environment and its per-scene caches (the clearance grid, built by the first
+reset: about 7 s on a 256^3 scene here; the FCL objects, by the first step) and torch's
+first ``predict`` happen once per scene, in an untimed warm-up before the first plan, as the
+scene's collision set-up is not counted for RRT (:func:`~needlesim.planners.base.prepare_scene`).
 """
 
 from __future__ import annotations
@@ -127,8 +129,13 @@ class PolicyPlanner:
         except (TypeError, ValueError) as error:
             raise ValueError(f"run config {self.config_path}: env_config is invalid: {error}") from None
 
-    def _environment(self, scene: "Scene") -> Any:
-        """The environment on ``scene`` (built once per scene object) and the loaded model."""
+    def _environment(self, scene: "Scene", start: np.ndarray) -> Any:
+        """The environment on ``scene`` (built once per scene object) and the loaded model.
+
+        A new environment is warmed up with one untimed reset at ``start``, ``predict`` and
+        ``step``: the first reset builds the scene's clearance grid, the first step its FCL
+        objects, the first ``predict`` initialises torch: set-up costs, not planning.
+        """
         from needlesim.env import GoalNeedleSteeringEnv, NeedleSteeringEnv
 
         key = id(scene)
@@ -146,6 +153,9 @@ class PolicyPlanner:
             from training.loading import check_spaces
 
             check_spaces(self._model, env, source=f"model {self.model_path}")
+        observation, _ = env.reset(options={"scene": 0, "start": start})
+        action, _ = self._model.predict(observation, deterministic=self.config.deterministic)
+        env.step(action)
         self._envs = {key: (scene, env)}
         return env
 
@@ -169,7 +179,7 @@ class PolicyPlanner:
             return no_plan(self.name, pose, centre, config.target_radius, problem, **common)
         if "target" not in scene.landmarks or not np.allclose(scene.landmarks["target"], centre):
             scene = _with_target(scene, centre)
-        env = self._environment(scene)
+        env = self._environment(scene, pose.position.copy())
         model = self._model
         limit = int(math.ceil(config.max_insertion / config.step_length)) + 1
         began = time.perf_counter()

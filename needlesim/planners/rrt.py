@@ -54,6 +54,7 @@ from needlesim.planners.base import (
     bevel_angles,
     finish_plan,
     no_plan,
+    prepare_scene,
     resolve_start,
     resolve_target,
     start_problem,
@@ -381,8 +382,8 @@ class OMPLPlanner:
 
     ``plan(scene, start, target=None)`` builds a fresh OMPL problem, solves it within
     ``config.time_limit`` and returns a validated :class:`~needlesim.plan.Plan`.
-    ``computation_time`` counts building the problem, solving and reading the path back
-    (not the validation).
+    ``computation_time`` counts building the problem, solving and reading the path back;
+    not the validation, nor the scene's one-off FCL set-up (:func:`prepare_scene`).
     """
 
     def __init__(self, algorithm: str = "rrt", config: RRTConfig | None = None) -> None:
@@ -418,6 +419,8 @@ class OMPLPlanner:
         if problem_text is not None:
             return no_plan(self.name, pose, centre, config.target_radius, problem_text,
                            computation_time=time.perf_counter() - began, **common)
+        prepare_scene(scene, pose)
+        began = time.perf_counter()
         ob, oc, ou = self._modules
         bounds = sampling_bounds(scene, pose.position, centre, config.bounds_margin)
         with _log_level(ou, config.log_level):

@@ -28,6 +28,7 @@ from needlesim.planners.base import (
     MAX_INSERTION,
     finish_plan,
     no_plan,
+    prepare_scene,
     resolve_start,
     resolve_target,
     start_problem,
@@ -151,6 +152,8 @@ class StraightPlanner:
         if problem is not None:
             return no_plan(self.name, pose, centre, config.target_radius, problem,
                            computation_time=time.perf_counter() - began, **common)
+        prepare_scene(scene, pose)
+        began = time.perf_counter()
         position = np.asarray(pose.position)
         first: list[Pose] | None = None
         chosen: list[Pose] | None = None
