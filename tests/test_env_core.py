@@ -267,3 +267,13 @@ def test_default_scenes_are_the_cohort_train_split(monkeypatch, toy_path):
     assert asked == ["train"]
     assert env.unwrapped.sources[0].name == "toy.npz"
     assert obs in env.observation_space
+
+
+def test_start_side_follows_the_config():
+    scene = toy_scene(seed=4)
+    tumor_x = scene.landmarks["tumor_centroid"][0]
+    midline = scene.landmarks["brainstem_centroid"][0]
+    env = NeedleSteeringEnv([scene], EnvConfig(start_side="tumor"))
+    env.reset(seed=0)
+    xs = [env.reset()[1]["start"][0] for _ in range(20)]
+    assert all(np.sign(x - midline) == np.sign(tumor_x - midline) for x in xs)

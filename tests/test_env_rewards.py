@@ -218,3 +218,12 @@ def test_relabelled_rewards_keep_the_collision_events():
         np.array([info] * 3, dtype=object),
     )
     assert batch.tolist() == [-1001.0, 10001.0, -999.0]
+
+
+def test_needle_radius_widens_the_swept_check():
+    scene = column_scene(vessel_sheets=[27])
+    start = column_start(scene, 33.0)  # the tip ends 0.5 mm above the vessel sheet
+    _, [(_, thin, _)] = run(scene, start, [0.0])
+    _, [(_, thick, info)] = run(scene, start, [0.0], EnvConfig(needle_radius=1.0))
+    assert not thin
+    assert thick and info["termination"] == "obstacle"
