@@ -11,13 +11,13 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from needlesim.atomic import atomic_write_text
 from needlesim.kinematics import DEFAULT_KAPPA, DEFAULT_STEP_LENGTH, Pose, arc_points
 
 __all__ = ["Plan", "STATUSES", "atomic_write_text"]
@@ -31,21 +31,6 @@ STATUSES = (
     "no_plan",  # a planner found nothing (e.g. start inside an obstacle)
     "in_progress",  # an episode that has not ended yet
 )
-
-
-def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
-    """Write ``text`` to ``path`` through a temporary file and a rename (never half-written)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
 
 
 def _readonly(array: Any, shape_tail: tuple[int, ...], name: str) -> np.ndarray:

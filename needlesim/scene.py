@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 import trimesh
 
+from needlesim.atomic import atomic_output
 from needlesim.labels import GOAL, LABEL_IDS, OBSTACLES, STRUCTURES, validate_labels
 
 __all__ = ["Scene", "mesh_from_mask", "validate_affine"]
@@ -286,15 +286,8 @@ class Scene:
         for name, mesh in self.meshes.items():
             arrays[f"mesh_{name}_vertices"] = np.asarray(mesh.vertices, dtype=np.float64)
             arrays[f"mesh_{name}_faces"] = np.asarray(mesh.faces, dtype=np.int32)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as handle:
-                np.savez_compressed(handle, **arrays)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with atomic_output(path) as tmp, open(tmp, "wb") as handle:
+            np.savez_compressed(handle, **arrays)
         return path
 
     @classmethod

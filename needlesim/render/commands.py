@@ -195,7 +195,7 @@ def _write_frame(
 ) -> None:
     import imageio.v3 as iio
 
-    from .atomic import atomic_output
+    from needlesim.atomic import atomic_output
     from .renderer import Renderer
 
     with Renderer(scene, args.width, args.height, view, max_triangles, style=style,

@@ -9,7 +9,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .atomic import atomic_output
+from needlesim.atomic import atomic_output
 from .camera import CameraView
 from .renderer import PathStyle, Renderer
 from .style import RenderStyle, planner_color

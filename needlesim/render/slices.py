@@ -20,7 +20,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .atomic import atomic_output
+from needlesim.atomic import atomic_output
 from .style import RenderStyle, planner_color
 
 __all__ = ["SLICE_VIEWS", "SliceView", "slice_views"]

@@ -10,7 +10,7 @@ from typing import Any, Iterable, Iterator
 
 import numpy as np
 
-from .atomic import atomic_output
+from needlesim.atomic import atomic_output
 from .camera import CameraView
 from .renderer import Renderer
 from .style import RenderStyle

@@ -8,7 +8,7 @@ import secrets
 from pathlib import Path
 from typing import Iterator
 
-__all__ = ["atomic_output"]
+__all__ = ["atomic_output", "atomic_write_bytes", "atomic_write_text"]
 
 
 def _reserve(out_path: Path) -> Path:
@@ -42,3 +42,17 @@ def atomic_output(out_path: str | os.PathLike[str]) -> Iterator[Path]:
         os.replace(tmp_path, out_path)
     finally:
         tmp_path.unlink(missing_ok=True)
+
+
+def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` atomically; returns the path."""
+    with atomic_output(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+    return Path(path)
+
+
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically; returns the path."""
+    with atomic_output(path) as tmp:
+        tmp.write_bytes(data)
+    return Path(path)
