@@ -200,12 +200,20 @@ def _serial(tasks: Sequence[Task]) -> Iterator[TaskResult]:
         yield run_task(task)
 
 
+def _single_threaded_worker() -> None:
+    """Pool initializer: one BLAS/OpenMP thread per worker (workers are the parallelism; a
+    policy's torch would otherwise start a thread per core in every worker)."""
+    for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ.setdefault(name, "1")
+
+
 def _pool(tasks: Sequence[Task], workers: int) -> Iterator[TaskResult]:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     # spawn: workers start clean (no inherited FCL objects or torch threads from the parent)
-    executor = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+    executor = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_single_threaded_worker)
     try:
         futures = [executor.submit(run_task, task) for task in tasks]
         for future in as_completed(futures):
