@@ -16,7 +16,7 @@ import pandas as pd
 
 from needlesim.evaluation.paper import PAPER_NAMES, PAPER_TESTS, paper_table
 from needlesim.evaluation.plots import box_plots
-from needlesim.evaluation.specs import METRICS, PAPER_METRICS, MetricSpec
+from needlesim.evaluation.specs import METRICS, PAPER_METRICS
 from needlesim.evaluation.statistics import (
     StatsConfig, compare_metrics, comparison_frames, success_cochran, success_rates,
 )

@@ -230,7 +230,8 @@ def success_rates(data: pd.DataFrame, *, group: str = "planner", success: str = 
     return pd.DataFrame(rows, columns=[group, "n", "successes", "rate", "ci_low", "ci_high"])
 
 
-def success_cochran(data: pd.DataFrame, *, group: str = "planner", subject: tuple[str, ...] = ("scene_id", "start_index"),
+def success_cochran(data: pd.DataFrame, *, group: str = "planner",
+                    subject: tuple[str, ...] = ("scene_id", "start_index"),
                     success: str = "success") -> dict[str, float | int | str]:
     """Cochran's Q test (pingouin) of equal success rates on the problems every group attempted.
 
