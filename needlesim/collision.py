@@ -112,9 +112,9 @@ def check_step(
     """
     _validate(pose, roll, length, kappa, radius)
     names = scene.obstacles
-    start_label = scene.label_at_point(pose.position)
+    occupancy = scene.occupancy_at_point(pose.position)
     for name in names:
-        if start_label == LABEL_IDS[name]:
+        if occupancy.get(LABEL_IDS[name], 0.0) > 0.5:
             return StepCollision(True, name, 0.0)
     end = step(pose, roll, length, kappa).position
     padding = radius + sagitta(length, kappa)

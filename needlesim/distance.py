@@ -5,7 +5,8 @@ one. Two methods share one result type:
 
 - ``method="exact"`` (default): the distance to the structure's marching-cubes surface
   from FCL (exact for the mesh), the sign from the label volume (FCL meshes are surfaces,
-  not solids), and the nearest surface point.
+  not solids: a point is inside where the trilinear interpolation of the structure's mask
+  exceeds 0.5, the level marching cubes puts the surface on), and the nearest surface point.
 - ``method="grid"``: trilinear lookup in a signed Euclidean distance grid of each structure
   (the ``edt`` package, built once per scene on first use, shifted by half a voxel so its
   zero level is the marching-cubes surface). Microseconds per point, within about one voxel
@@ -164,12 +165,12 @@ def clearance(
     names = validate_structures(scene, structures)
     if method not in ("exact", "grid"):
         raise ValueError(f"method must be 'exact' or 'grid', got {method!r}")
-    labels = scene.label_at(points)
     per_structure = []
     for name in names:
         if method == "exact":
             unsigned, nearest = _exact_unsigned(scene, name, points)
-            signed = np.where(labels == LABEL_IDS[name], -unsigned, unsigned)
+            inside = scene.inside_structure(points, LABEL_IDS[name])
+            signed = np.where(inside, -unsigned, unsigned)
         else:
             signed, nearest = _grid_signed(scene, name, points)
         per_structure.append((signed, nearest))
@@ -225,9 +226,18 @@ def path_clearance(
             if value < best[0]:
                 on_path = _closest_on_segment(start, end, np.asarray(result.nearest_points[0]))
                 best = (float(value), name, index, on_path)
-    labels = scene.label_at(points)
+    # Without a surface crossing the whole path lies on the side of its first point, so
+    # only then are vertices tested for being inside (this keeps the answer consistent with
+    # the swept collision check, which sees only crossings).
+    crossed = {name for _, name in touching}
     for name in names:
-        for index in np.nonzero(labels == LABEL_IDS[name])[0]:
+        if name in crossed:
+            vertices = np.nonzero(scene.inside_structure(points, LABEL_IDS[name]))[0]
+        elif scene.inside_structure(points[:1], LABEL_IDS[name])[0]:
+            vertices = np.arange(points.shape[0])
+        else:
+            continue
+        for index in vertices:
             touching.append((int(min(index, points.shape[0] - 2)), name))
     if touching:
         best = (0.0, touching[0][1], touching[0][0], points[touching[0][0]])

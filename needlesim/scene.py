@@ -14,6 +14,7 @@ label volume, FCL gives exact distances to and contacts with the surfaces.
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 from typing import Any, Mapping
@@ -236,6 +237,61 @@ class Scene:
                 return 0
             index.append(value)
         return int(self.labels[index[0], index[1], index[2]])
+
+    def occupancy(self, points: np.ndarray, label: int) -> np.ndarray:
+        """(N,) trilinear interpolation of the mask ``labels == label`` at points (N, 3).
+
+        Marching cubes places a structure's surface on the 0.5 level of this interpolant,
+        so ``occupancy > 0.5`` is the inside test that agrees with the meshes (the nearest
+        voxel's label can disagree with them by up to half a voxel near edges and corners).
+        Points outside the volume have occupancy 0.
+        """
+        ijk = self.world_to_voxel(np.atleast_2d(points))
+        base = np.floor(ijk).astype(np.int64)
+        frac = ijk - base
+        shape = np.asarray(self.shape)
+        total = np.zeros(ijk.shape[0])
+        for corner in np.ndindex(2, 2, 2):
+            index = base + corner
+            valid = np.all((index >= 0) & (index < shape), axis=-1)
+            weight = np.prod(np.where(corner, frac, 1.0 - frac), axis=-1)
+            hit = np.zeros(ijk.shape[0], dtype=bool)
+            good = index[valid]
+            hit[valid] = self.labels[good[:, 0], good[:, 1], good[:, 2]] == label
+            total += weight * hit
+        return total
+
+    def occupancy_at_point(self, point: np.ndarray) -> dict[int, float]:
+        """Occupancy of every label present around one (3,) point: the scalar, all-label
+        form of :meth:`occupancy` for per-step loops (labels absent around it are omitted)."""
+        x, y, z = point.tolist() if isinstance(point, np.ndarray) else point
+        coordinates = [row[0] * x + row[1] * y + row[2] * z + row[3] for row in self._inverse_rows]
+        base = [math.floor(c) for c in coordinates]
+        frac = [c - b for c, b in zip(coordinates, base)]
+        totals: dict[int, float] = {}
+        sx, sy, sz = self.labels.shape
+        for di in (0, 1):
+            i = base[0] + di
+            if i < 0 or i >= sx:
+                continue
+            wi = frac[0] if di else 1.0 - frac[0]
+            for dj in (0, 1):
+                j = base[1] + dj
+                if j < 0 or j >= sy:
+                    continue
+                wj = wi * (frac[1] if dj else 1.0 - frac[1])
+                for dk in (0, 1):
+                    k = base[2] + dk
+                    if k < 0 or k >= sz:
+                        continue
+                    label = int(self.labels[i, j, k])
+                    if label:
+                        totals[label] = totals.get(label, 0.0) + wj * (frac[2] if dk else 1.0 - frac[2])
+        return totals
+
+    def inside_structure(self, points: np.ndarray, label: int) -> np.ndarray:
+        """(N,) bool: whether points (N, 3) lie inside structure ``label``'s surface."""
+        return self.occupancy(points, label) > 0.5
 
     def label_at(self, points: np.ndarray) -> np.ndarray:
         """(N,) uint8 label of the nearest voxel to each point (N, 3); 0 outside the volume."""

@@ -148,3 +148,23 @@ def test_scalar_label_lookup_agrees_with_batched():
     batched = scene.label_at(points)
     assert batched.any()
     assert [scene.label_at_point(p) for p in points] == batched.tolist()
+
+
+def test_occupancy_inside_test_matches_the_marching_cubes_surface():
+    import trimesh
+
+    scene = toy_scene(seed=2)
+    mesh = scene.meshes["ventricle"]
+    rng = np.random.default_rng(4)
+    # Points near the surface, where the nearest voxel and the mesh can disagree.
+    points = mesh.vertices[rng.choice(len(mesh.vertices), 400)] + rng.normal(0, 0.35, (400, 3))
+    signed = trimesh.proximity.signed_distance(mesh, points)
+    inside_mesh = signed > 0
+    by_occupancy = scene.inside_structure(points, 1)
+    by_nearest = scene.label_at(points) == 1
+    # The occupancy test disagrees with the mesh only within 0.15 mm of its surface; the
+    # nearest voxel's label disagrees up to about half a voxel away.
+    assert np.abs(signed[by_occupancy != inside_mesh]).max(initial=0.0) < 0.15
+    assert np.abs(signed[by_nearest != inside_mesh]).max() > 0.2
+    scalar = [scene.occupancy_at_point(p).get(1, 0.0) for p in points[:50]]
+    np.testing.assert_allclose(scalar, scene.occupancy(points[:50], 1), atol=1e-12)
