@@ -17,18 +17,20 @@ import gymnasium
 __version__ = "0.1.0"
 
 ENV_ID = "needlesim/NeedleSteering-v0"
+GOAL_ENV_ID = "needlesim/GoalNeedleSteering-v0"
 MAX_EPISODE_STEPS = 30  # 150 mm maximum insertion / 5 mm per step (paper, III-B3)
 
 
 def _register() -> None:
-    if ENV_ID not in gymnasium.registry:
-        gymnasium.register(
-            id=ENV_ID,
-            entry_point="needlesim.env:NeedleSteeringEnv",
-            max_episode_steps=MAX_EPISODE_STEPS,
-        )
+    entry_points = {
+        ENV_ID: "needlesim.env:NeedleSteeringEnv",
+        GOAL_ENV_ID: "needlesim.env:GoalNeedleSteeringEnv",  # Dict goals, for HER
+    }
+    for env_id, entry_point in entry_points.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(id=env_id, entry_point=entry_point, max_episode_steps=MAX_EPISODE_STEPS)
 
 
 _register()
 
-__all__ = ["ENV_ID", "MAX_EPISODE_STEPS", "__version__"]
+__all__ = ["ENV_ID", "GOAL_ENV_ID", "MAX_EPISODE_STEPS", "__version__"]

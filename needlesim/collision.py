@@ -23,7 +23,7 @@ from needlesim.kinematics import DEFAULT_KAPPA, DEFAULT_STEP_LENGTH, Pose, arc_p
 from needlesim.labels import LABEL_IDS
 from needlesim.scene import Scene
 
-__all__ = ["StepCollision", "check_step", "NO_COLLISION"]
+__all__ = ["StepCollision", "advance", "check_step", "NO_COLLISION"]
 
 _BISECTION_TOLERANCE = 1e-4
 
@@ -110,19 +110,36 @@ def check_step(
     Returns:
         A :class:`StepCollision`; ``fraction`` is 0 when the step starts inside an obstacle.
     """
+    return advance(scene, pose, roll, length, kappa, radius)[1]
+
+
+def advance(
+    scene: Scene,
+    pose: Pose,
+    roll: float,
+    length: float = DEFAULT_STEP_LENGTH,
+    kappa: float = DEFAULT_KAPPA,
+    radius: float = 0.0,
+) -> tuple[Pose, StepCollision]:
+    """The pose after the step and its :func:`check_step` result, computing the arc once.
+
+    The returned pose is where the tip would be after the whole step (as
+    :func:`needlesim.kinematics.step` gives it), whether or not the step touches anything.
+    """
     _validate(pose, roll, length, kappa, radius)
+    after = step(pose, roll, length, kappa)
     names = scene.obstacles
     occupancy = scene.occupancy_at_point(pose.position)
     for name in names:
         if occupancy.get(LABEL_IDS[name], 0.0) > 0.5:
-            return StepCollision(True, name, 0.0)
-    end = step(pose, roll, length, kappa).position
+            return after, StepCollision(True, name, 0.0)
+    end = after.position
     padding = radius + sagitta(length, kappa)
     chord = float(np.linalg.norm(end - pose.position))
     probe = CapsuleProbe.for_scene(scene, padding, chord)
     touched = [name for name in names if _segment_touches(scene, pose.position, end, padding, (name,), probe)]
     if not touched:
-        return NO_COLLISION
+        return after, NO_COLLISION
     fractions = {name: _first_contact(scene, pose, roll, length, kappa, radius, name) for name in touched}
     first = min(fractions, key=fractions.__getitem__)
-    return StepCollision(True, first, fractions[first])
+    return after, StepCollision(True, first, fractions[first])

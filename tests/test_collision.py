@@ -85,3 +85,14 @@ def test_bad_arguments_raise(sheet_scene, kwargs, message):
 def test_pose_must_be_a_pose(sheet_scene):
     with pytest.raises(TypeError, match="Pose"):
         check_step(sheet_scene, np.zeros(7), 0.0)
+
+
+def test_advance_returns_the_kinematic_end_pose_and_the_same_contact(sheet_scene):
+    from needlesim.collision import advance
+    from needlesim.kinematics import step
+
+    for start in ((20, 20, 17.0), (20, 20, 10.0), (20, 20, 20.0)):
+        pose = Pose(start)
+        after, contact = advance(sheet_scene, pose, 0.4)
+        assert after == step(pose, 0.4)
+        assert contact == check_step(sheet_scene, pose, 0.4)

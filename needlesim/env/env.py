@@ -5,7 +5,7 @@ An episode draws a scene from the cohort and a start point from the start region
 ``INSERTION_QUATERNION``, reported as the paper's ``(0, 0, 0, 1)``), and then every step
 rolls the tip as the action says and inserts ``step_length`` mm along an arc of curvature
 ``kappa`` (:func:`needlesim.kinematics.step`). Obstacle contact is the exact swept check
-:func:`needlesim.collision.check_step`; the target test is the exact arc-sphere test of
+:func:`needlesim.collision.advance` (the swept check of :func:`~needlesim.collision.check_step`); the target test is the exact arc-sphere test of
 :mod:`needlesim.env.rewards`. See docs/environment.md.
 """
 
@@ -22,7 +22,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from needlesim.collision import check_step
+from needlesim.collision import advance
 from needlesim.entry import StartRegion
 from needlesim.env.clearance import GridClearance
 from needlesim.env.config import EnvConfig
@@ -35,7 +35,7 @@ from needlesim.env.rewards import (
     rolled_frame,
 )
 from needlesim.env.scenes import SCENE_CACHE_SIZE, SceneSource, load_scene, resolve_sources
-from needlesim.kinematics import INSERTION_QUATERNION, Pose, step
+from needlesim.kinematics import INSERTION_QUATERNION, Pose
 from needlesim.labels import LABEL_IDS, OBSTACLES, TUMOR
 from needlesim.plan import Plan
 from needlesim.scene import Scene
@@ -326,10 +326,9 @@ class NeedleSteeringEnv(gym.Env):
         context = self._context
         roll, bevel = self._roll_for(action)
         before = self.pose
-        contact = check_step(
+        after, contact = advance(
             context.scene, before, roll, config.step_length, config.kappa, config.needle_radius
         )
-        after = step(before, roll, config.step_length, config.kappa)
         collision_fraction = contact.fraction if contact.hit else math.inf
         start, end = before.position.tolist(), after.position.tolist()
         target_fraction = arc_sphere_entry(
