@@ -64,6 +64,16 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
+def _read_json(path: Path, kind: str) -> Any:
+    """The JSON content of ``path``; errors name the ``kind`` of file and the path."""
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{kind} file {path} does not exist") from None
+    except json.JSONDecodeError as error:
+        raise ValueError(f"{kind} file {path} is not valid JSON: {error}") from None
+
+
 def plan_export_dict(
     plan: Plan,
     scene: "Scene | None" = None,
@@ -130,12 +140,7 @@ def load_plan_json(path: str | os.PathLike[str]) -> Plan:
         ValueError: if it is not JSON or holds no plan; the message names the file.
     """
     path = Path(path)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise FileNotFoundError(f"plan file {path} does not exist") from None
-    except json.JSONDecodeError as error:
-        raise ValueError(f"plan file {path} is not valid JSON: {error}") from None
+    data = _read_json(path, "plan")
     if isinstance(data, dict) and data.get("format") == EXPORT_FORMAT:
         data = data.get("plan")
     if not isinstance(data, dict):
@@ -245,12 +250,7 @@ def load_slicer_points(path: str | os.PathLike[str], kind: str = "Curve") -> np.
         ValueError: if it is not a markups file or has no markup of that type.
     """
     path = Path(path)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise FileNotFoundError(f"markups file {path} does not exist") from None
-    except json.JSONDecodeError as error:
-        raise ValueError(f"markups file {path} is not valid JSON: {error}") from None
+    data = _read_json(path, "markups")
     markups = data.get("markups") if isinstance(data, dict) else None
     if not isinstance(markups, list):
         raise ValueError(f"markups file {path} has no 'markups' list")

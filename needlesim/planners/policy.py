@@ -22,12 +22,13 @@ scene's collision set-up is not counted for RRT (:func:`~needlesim.planners.base
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Iterator
 
 import numpy as np
 
@@ -69,12 +70,33 @@ class PolicyConfig:
         deterministic: use the policy's deterministic action (paper: evaluation rollouts).
         device: torch device for inference (``"cpu"``: no GPU here, and the networks are
             small).
+        torch_threads: torch intra-op threads during a rollout (restored afterwards). One:
+            a batch of one observation gains nothing from more, and on a busy 2-core machine
+            two threads made SAC's ``predict`` 16 ms instead of 0.6 ms (measured here).
     """
 
     model_path: str | Path | None = None
     config_path: str | Path | None = None
     deterministic: bool = True
     device: str = "cpu"
+    torch_threads: int = 1
+
+    def __post_init__(self) -> None:
+        if isinstance(self.torch_threads, bool) or not isinstance(self.torch_threads, int) or self.torch_threads < 1:
+            raise ValueError(f"PolicyConfig.torch_threads must be an int >= 1, got {self.torch_threads!r}")
+
+
+@contextlib.contextmanager
+def _torch_threads(count: int) -> Iterator[None]:
+    """Run the block with ``count`` torch intra-op threads, then restore the previous count."""
+    import torch
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(count)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
 
 
 class PolicyPlanner:
@@ -179,19 +201,20 @@ class PolicyPlanner:
             return no_plan(self.name, pose, centre, config.target_radius, problem, **common)
         if "target" not in scene.landmarks or not np.allclose(scene.landmarks["target"], centre):
             scene = _with_target(scene, centre)
-        env = self._environment(scene, pose.position.copy())
-        model = self._model
-        limit = int(math.ceil(config.max_insertion / config.step_length)) + 1
-        began = time.perf_counter()
-        observation, _ = env.reset(options={"scene": 0, "start": pose.position.copy()})
-        ended = False
-        steps = 0
-        while not ended and steps < limit:
-            action, _ = model.predict(observation, deterministic=self.config.deterministic)
-            observation, _, terminated, truncated, _ = env.step(action)
-            ended = terminated or truncated
-            steps += 1
-        elapsed = time.perf_counter() - began
+        with _torch_threads(self.config.torch_threads):
+            env = self._environment(scene, pose.position.copy())
+            model = self._model
+            limit = int(math.ceil(config.max_insertion / config.step_length)) + 1
+            began = time.perf_counter()
+            observation, _ = env.reset(options={"scene": 0, "start": pose.position.copy()})
+            ended = False
+            steps = 0
+            while not ended and steps < limit:
+                action, _ = model.predict(observation, deterministic=self.config.deterministic)
+                observation, _, terminated, truncated, _ = env.step(action)
+                ended = terminated or truncated
+                steps += 1
+            elapsed = time.perf_counter() - began
         plan = env.unwrapped.trajectory_plan(planner=self.name)
         info = dict(plan.info)
         info.update({"model_path": str(self.model_path), "deterministic": self.config.deterministic,

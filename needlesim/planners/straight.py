@@ -34,6 +34,7 @@ from needlesim.planners.base import (
     start_problem,
     target_problem,
 )
+from needlesim.labels import LABEL_IDS
 from needlesim.plan import Plan
 
 if TYPE_CHECKING:
@@ -135,6 +136,8 @@ class StraightPlanner:
         ends = np.array([p.position for p in poses])
         if not np.all(scene.inside_volume(ends)):
             return False
+        if scene.label_at_point(ends[-1]) in {LABEL_IDS[name] for name in scene.obstacles}:
+            return False  # the tip would stop in an obstacle voxel (check_step tests step starts)
         return not any(
             check_step(scene, pose, 0.0, config.step_length, 0.0, config.needle_radius).hit for pose in poses[:-1]
         )
