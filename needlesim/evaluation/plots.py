@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -12,8 +12,12 @@ from needlesim.evaluation.specs import MetricSpec
 
 
 def box_plots(data: pd.DataFrame, metrics: Sequence[MetricSpec], path: str | Path, *, group: str = "planner",
-              order: Sequence[str] | None = None, title: str | None = None) -> Path:
+              order: Sequence[str] | None = None, title: str | None = None,
+              reference: Mapping[str, Mapping[str, float]] | None = None, reference_label: str = "paper mean") -> Path:
     """Draw one box plot per metric (whiskers at 1.5 IQR, outliers shown) and save a PNG.
+
+    ``reference`` (metric key -> group -> value), e.g. the paper's means, is drawn as red
+    crosses on the boxes of the groups it names.
 
     The figure is written to a temporary name and renamed, so ``path`` is never half-written.
     """
@@ -37,6 +41,11 @@ def box_plots(data: pd.DataFrame, metrics: Sequence[MetricSpec], path: str | Pat
         if positions:
             axis.boxplot([samples[i] for i in positions], positions=[p + 1 for p in positions], widths=0.6,
                          flierprops={"markersize": 3})
+        marks = [(i + 1, reference[spec.key][n]) for i, n in enumerate(names)
+                 if reference and n in reference.get(spec.key, {})]
+        if marks:
+            axis.plot(*zip(*marks), "x", color="red", markersize=7, label=reference_label)
+            axis.legend(fontsize=7, loc="best")
         axis.set_xticks(range(1, len(names) + 1), [n.upper() for n in names], rotation=30)
         axis.set_xlim(0.4, len(names) + 0.6)
         axis.set_title(spec.label, fontsize=9)

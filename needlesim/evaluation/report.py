@@ -14,7 +14,7 @@ from typing import Any
 
 import pandas as pd
 
-from needlesim.evaluation.paper import PAPER_NAMES, PAPER_TESTS, paper_table
+from needlesim.evaluation.paper import PAPER_NAMES, PAPER_TABLES, PAPER_TESTS, paper_table
 from needlesim.evaluation.plots import box_plots
 from needlesim.evaluation.specs import METRICS, PAPER_METRICS
 from needlesim.evaluation.statistics import (
@@ -180,8 +180,10 @@ def write_outputs(plans: pd.DataFrame, out_dir: str | Path, config: ReportConfig
     cochran = success_cochran(plans)
     put("success_csv", "success.csv", success.to_csv(float_format="%.6g"))
     (out_dir / "figures").mkdir(parents=True, exist_ok=True)
+    paper_means = {metric: {name.lower(): values[3] for name, values in table.items()}
+                   for metric, table in PAPER_TABLES.items()}
     written["fig5"] = box_plots(rows, PAPER_METRICS, out_dir / "figures" / "fig5_boxplots.png", order=order,
-                                title=f"needlesim, {config.population} plans (cf. paper Fig. 5)")
+                                title=f"needlesim, {config.population} plans (cf. paper Fig. 5)", reference=paper_means)
     extras = [m for m in METRICS if m.paper_table is None]
     written["extras_fig"] = box_plots(rows, extras, out_dir / "figures" / "extra_boxplots.png", order=order,
                                       title=f"needlesim extras, {config.population} plans")
