@@ -7,17 +7,19 @@ the seed ``(seed, i, 0)``, BraTS-like tumor ``j`` with ``(seed, 1_000_000 + j)``
 prepared with ``(seed, i)`` exactly as ``needlesim prepare`` prepares subject ``i`` of a
 folder, so ``needlesim phantom --cohort`` followed by a folder ``prepare`` gives the same
 label volumes. Every file is written to a temporary name and renamed, so a killed run
-leaves nothing half-written and the next run carries on.
+leaves nothing half-written and the next run carries on; a per-subject file lock lets
+several processes (a training run and an evaluation, say) fill the same cache at once.
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
 import shutil
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 
@@ -168,16 +170,35 @@ def ensure_scene(recipe: CohortRecipe, i: int, root: Path, template: Any, keep_r
     """Generate and prepare subject ``i`` unless its scene is cached; returns the scene path."""
     from needlesim.anatomy.phantom import subject_name
 
-    scene = root / "scenes" / f"{subject_name(i + 1)}.npz"
+    name = subject_name(i + 1)
+    scene = root / "scenes" / f"{name}.npz"
     if scene.is_file():
         return scene
-    files, tumor_files = write_phantom_subject(recipe, i, root, template, compress=keep_raw)
-    prepare_subject(files, tumor_files, (recipe.seed, i), PrepareConfig()).save(scene)
-    if not keep_raw:
-        for path in (files.t1, files.mra):
-            path.unlink(missing_ok=True)
-        shutil.rmtree(files.aseg.parent.parent, ignore_errors=True)
+    with _subject_lock(root, name):  # another process may be making the same subject
+        if scene.is_file():
+            return scene
+        files, tumor_files = write_phantom_subject(recipe, i, root, template, compress=keep_raw)
+        prepare_subject(files, tumor_files, (recipe.seed, i), PrepareConfig()).save(scene)
+        if not keep_raw:
+            for path in (files.t1, files.mra):
+                path.unlink(missing_ok=True)
+            shutil.rmtree(files.aseg.parent.parent, ignore_errors=True)
     return scene
+
+
+@contextlib.contextmanager
+def _subject_lock(root: Path, name: str) -> Iterator[None]:
+    """An exclusive advisory lock (``fcntl.flock``) on ``<root>/locks/<name>.lock``."""
+    import fcntl
+
+    lock_dir = root / "locks"
+    lock_dir.mkdir(parents=True, exist_ok=True)
+    with open(lock_dir / f"{name}.lock", "w") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
 
 
 def write_index(recipe: CohortRecipe, root: Path) -> Path:

@@ -19,6 +19,8 @@ enhancing rim (4) and surrounding edema (2), of varied size.
 """
 from __future__ import annotations
 
+import os
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -80,7 +82,7 @@ def grid_affine(axes: str, shape: tuple[int, ...], voxel_mm: tuple[float, ...], 
 
 
 def save_image(data: np.ndarray, affine: np.ndarray, path: Path) -> Path:
-    """Write a NIfTI (``.nii``/``.nii.gz``) or MGZ file through a temporary file, then rename."""
+    """Write a NIfTI (``.nii``/``.nii.gz``) or MGZ file through a unique temporary file, then rename."""
     import nibabel as nib
 
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -91,7 +93,9 @@ def save_image(data: np.ndarray, affine: np.ndarray, path: Path) -> Path:
         img = nib.Nifti1Image(data, affine)
         img.header.set_xyzt_units("mm")
         suffix = ".nii.gz" if path.name.endswith(".gz") else ".nii"
-    tmp = path.with_name(f".{path.name}.tmp{suffix}")
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".tmp{suffix}", dir=path.parent)
+    os.close(fd)
+    tmp = Path(name)
     try:
         nib.save(img, str(tmp))
         tmp.replace(path)
