@@ -56,6 +56,16 @@ def test_rollout_is_validated_and_timed(scene: Scene, model_dir: Path) -> None:
     np.testing.assert_array_equal(plan.poses, again.poses)
 
 
+def test_torch_threads_are_restored(scene: Scene, model_dir: Path) -> None:
+    import torch
+
+    before = torch.get_num_threads()
+    make_planner("ppo", model_path=model_dir / "model.zip", torch_threads=1).plan(scene, START)
+    assert torch.get_num_threads() == before
+    with pytest.raises(ValueError, match="torch_threads"):
+        make_planner("ppo", model_path=model_dir / "model.zip", torch_threads=0)
+
+
 def test_space_mismatch_names_the_difference(scene: Scene, model_dir: Path, tmp_path: Path) -> None:
     document = yaml.safe_load((model_dir / "config.yaml").read_text())
     document["env_config"]["observation"] = "goal"
