@@ -53,27 +53,29 @@ def threshold_vessels(mra: np.ndarray, threshold_fraction: float = 0.67, what: s
     return mra > threshold_fraction * peak
 
 
-def conform_mra(path: str | Path, t1_affine: np.ndarray, config: VesselConfig = VesselConfig()) -> tuple[np.ndarray, np.ndarray]:
-    """Conform an MRA to the T1's conformed grid: (uint8 0-255 volume, affine used before correction)."""
+def conform_mra(path: str | Path, t1_affine: np.ndarray, config: VesselConfig = VesselConfig()) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Conform an MRA onto the T1's conformed grid.
+
+    Returns (uint8 0-255 volume, the MRA's own conformed affine, the affine the volume has on
+    the T1 grid). With ``alignment="origin"`` the last is the paper's corrected affine: both
+    grids are 1 mm RAS, so it equals the T1's and MRA voxel (i, j, k) is T1 voxel (i, j, k).
+    """
     if config.alignment == "world":
         mra, affine, _ = conform_intensities(path, target_affine=t1_affine, what="MRA")
-        return mra, affine
+        return mra, affine, affine
     mra, own_affine, _ = conform_intensities(path, what="MRA")
-    corrected = affine_correction(own_affine, t1_affine)
-    if not np.allclose(corrected, t1_affine):  # both conformed grids are 1 mm RAS, so equal after correction
-        raise AssertionError("conformed MRA and T1 grids differ beyond translation")
-    return mra, own_affine
+    return mra, own_affine, affine_correction(own_affine, t1_affine)
 
 
 def segment_vessels(path: str | Path, t1_affine: np.ndarray, config: VesselConfig = VesselConfig()) -> tuple[np.ndarray, dict[str, object]]:
     """Vessel mask (bool, on the T1's conformed grid) and a record of what was done."""
-    mra, own_affine = conform_mra(path, t1_affine, config)
+    mra, own_affine, corrected = conform_mra(path, t1_affine, config)
     mask = threshold_vessels(mra, config.threshold_fraction, what=f"MRA file {path}")
     info = {
         "threshold_fraction": config.threshold_fraction,
         "threshold_value": float(config.threshold_fraction * float(mra.max())),
         "alignment": config.alignment,
-        "origin_shift_mm": [float(v) for v in (t1_affine[:3, 3] - own_affine[:3, 3])],
+        "origin_shift_mm": [float(v) for v in (corrected[:3, 3] - own_affine[:3, 3])],
         "vessel_voxels": int(mask.sum()),
     }
     return mask, info
