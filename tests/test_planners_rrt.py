@@ -185,3 +185,21 @@ def test_bad_start_and_target_raise(free_scene: Scene) -> None:
         planner.plan(free_scene, START, (np.nan, 0.0, 0.0))
     plan = planner.plan(free_scene, (-50.0, 0.0, 0.0))
     assert plan.status == "no_plan" and "outside the volume" in plan.info["reason"]
+
+
+def test_rrt_actions_replay_in_the_environment(blocked_scene: Scene) -> None:
+    """The plan's bevel angles, fed to the environment as its absolute actions, retrace the
+    plan: planners and environment share kinematics and the bevel-angle convention."""
+    from needlesim.env import EnvConfig, NeedleSteeringEnv
+
+    plan = make_planner("rrt", time_limit=10.0, seed=1).plan(blocked_scene, START)
+    assert plan.reached_target
+    env = NeedleSteeringEnv(scenes=[blocked_scene], config=EnvConfig(action_mode="absolute"))
+    env.reset(options={"scene": 0, "start": START})
+    for angle in plan.actions:
+        _, _, terminated, truncated, _ = env.step(np.array([angle / math.pi], dtype=np.float32))
+    assert terminated and not truncated
+    replay = env.trajectory_plan()
+    np.testing.assert_allclose(replay.poses, plan.poses, atol=1e-4)  # float32 actions
+    assert replay.status == "reached"
+    assert validate_plan(blocked_scene, replay).valid
