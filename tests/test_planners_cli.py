@@ -59,3 +59,14 @@ def test_bad_input_exits_2(scene_path: Path, tmp_path: Path, capsys: pytest.Capt
     assert main(["plan", "--scene", str(scene_path), "--planner", "rrt", "--slicer", str(tmp_path / "x.json")]) == 2
     with pytest.raises(SystemExit):
         main(["plan", "--scene", str(scene_path), "--planner", "sst"])
+
+
+def test_reachable_start_is_drawn(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from needlesim.synthetic import toy_scene
+
+    path = toy_scene().save(tmp_path / "toy.npz")
+    code = main(["plan", "--scene", str(path), "--planner", "straight", "--reachable-start", "--json"])
+    result = json.loads(capsys.readouterr().out)
+    assert code in (0, 1) and result["status"] != "no_plan"
+    assert main(["plan", "--scene", str(path), "--planner", "straight", "--reachable-start",
+                 "--start", "1", "2", "3"]) == 2

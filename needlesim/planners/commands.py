@@ -30,6 +30,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--start", nargs=3, type=float, metavar=("X", "Y", "Z"),
                         help="start point in scene-frame (RAS) mm; default: one drawn from the "
                         "paper's start region with --seed")
+    parser.add_argument("--reachable-start", action="store_true",
+                        help="without --start: draw up to 200 start points and take the first that "
+                        "can reach the target (most of the paper's region cannot: see docs/planners.md)")
     parser.add_argument("--target", nargs=3, type=float, metavar=("X", "Y", "Z"),
                         help="target centre in mm (default: the scene's 'target' landmark)")
     parser.add_argument("--out", type=Path, help="write the plan here as JSON")
@@ -80,7 +83,6 @@ def _slicer_path(args: argparse.Namespace) -> Path | None:
 def _plan(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from needlesim.entry import sample_start_points
     from needlesim.evaluation.metrics import plan_metrics
     from needlesim.planners import make_planner
     from needlesim.planners.export import save_plan_json, save_slicer_markups
@@ -91,11 +93,14 @@ def _plan(args: argparse.Namespace) -> int:
         raise ValueError(f"--slicer path {slicer} must end in .mrk.json")
     scene = Scene.load(args.scene)
     planner = make_planner(args.planner, **_planner_options(args))
+    target = None if args.target is None else np.asarray(args.target, dtype=np.float64)
     if args.start is not None:
+        if args.reachable_start:
+            raise ValueError("--reachable-start draws the start: do not pass --start too")
         start = np.asarray(args.start, dtype=np.float64)
     else:
-        start = sample_start_points(scene, 1, np.random.default_rng(args.seed))[0]
-    plan = planner.plan(scene, start, None if args.target is None else np.asarray(args.target))
+        start = _draw_start(scene, target, args.seed, 200 if args.reachable_start else 1)
+    plan = planner.plan(scene, start, target)
     validation = plan.info.get("validation", {})
     metrics = plan_metrics(scene, plan, valid=bool(validation.get("valid", False))) if plan.n_steps else None
     result = {
@@ -116,6 +121,24 @@ def _plan(args: argparse.Namespace) -> int:
     else:
         _print_text(result)
     return 0 if plan.reached_target else 1
+
+
+def _draw_start(scene: Any, target: Any, seed: int, draws: int) -> Any:
+    """The first of ``draws`` start points from the paper's region that can reach the target
+    (the first point drawn when ``draws`` is 1)."""
+    import numpy as np
+
+    from needlesim.entry import sample_start_points
+    from needlesim.planners.base import MAX_INSERTION, resolve_start, resolve_target, target_problem
+
+    points = sample_start_points(scene, draws, np.random.default_rng(seed))
+    if draws == 1:
+        return points[0]
+    centre = resolve_target(scene, target)
+    for point in points:
+        if target_problem(scene, resolve_start(point), centre, 5.0, MAX_INSERTION, 0.01) is None:
+            return point
+    raise ValueError(f"--reachable-start: none of {draws} start points drawn with seed {seed} can reach the target")
 
 
 def _print_text(result: dict[str, Any]) -> None:
