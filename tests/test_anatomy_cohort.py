@@ -84,7 +84,7 @@ def test_cohort_scene_is_plausible(first_scene):
     top = scene.voxel_to_world(np.argwhere(brain))[:, 2].max()
     near_top = vessel_xyz[(vessel_xyz[:, 2] > top - 20) & (np.abs(vessel_xyz[:, 0] - bs[0]) < 50)]
     assert len(near_top) > 100
-    assert scene.metadata["sources"]["t1"].endswith("-T1.nii.gz")
+    assert scene.metadata["sources"]["t1"].endswith("-T1.nii")  # the cache writes uncompressed files
     assert scene.metadata["sources"]["aseg"] == "aparc.DKTatlas+aseg.deep.mgz"
 
 
@@ -117,9 +117,10 @@ def test_phantom_command_writes_the_same_files(first_scene, tmp_path):
     kept_ixi, kept_brats = raw_dirs(cohort_dir_for(root))
     assert len(list(new_brats.rglob("*_seg.nii.gz"))) == SMALL.n_tumors  # the whole tumor pool
     name = "IXI101-Synth-0001"
-    for rel in (f"{name}-T1.nii.gz", f"{name}/mri/aparc.DKTatlas+aseg.deep.mgz", f"{name}-MRA.nii.gz"):
-        a, b = nib.load(str(new_ixi / rel)), nib.load(str(kept_ixi / rel))
-        assert np.array_equal(np.asanyarray(a.dataobj), np.asanyarray(b.dataobj)), rel
+    for new, kept in ((f"{name}-T1.nii.gz", f"{name}-T1.nii"), (f"{name}-MRA.nii.gz", f"{name}-MRA.nii"),
+                      (f"{name}/mri/aparc.DKTatlas+aseg.deep.mgz",) * 2):
+        a, b = nib.load(str(new_ixi / new)), nib.load(str(kept_ixi / kept))
+        assert np.array_equal(np.asanyarray(a.dataobj), np.asanyarray(b.dataobj)), new
         assert np.array_equal(a.affine, b.affine)
     drawn = next(kept_brats.rglob("*_seg.nii.gz"))
     same = new_brats / drawn.relative_to(kept_brats)

@@ -202,8 +202,7 @@ def test_prepare_subject_end_to_end(toy, tmp_path):
     assert np.array_equal(scene.labels, labels)
     np.testing.assert_allclose(scene.landmarks["brainstem_centroid"], bs)
     assert scene.masks["brain"].sum() > 0
-    # the same seed gives the same labels
-    assert np.array_equal(prepare_subject(files, [tumor], seed=3).labels, labels)
+    # (same seed -> same labels: test_anatomy_cohort re-prepares a cohort subject bit for bit)
 
 
 def test_mismatched_subjects_and_no_half_written_scene(toy, tmp_path):

@@ -177,7 +177,7 @@ def ensure_scene(recipe: CohortRecipe, i: int, root: Path, template: Any, keep_r
     with _subject_lock(root, name):  # another process may be making the same subject
         if scene.is_file():
             return scene
-        files, tumor_files = write_phantom_subject(recipe, i, root, template, compress=keep_raw)
+        files, tumor_files = write_phantom_subject(recipe, i, root, template, compress=False)
         prepare_subject(files, tumor_files, (recipe.seed, i), PrepareConfig()).save(scene)
         if not keep_raw:
             for path in (files.t1, files.mra):
@@ -222,7 +222,8 @@ def cohort_scene_paths(split: str = "train", limit: int | None = None, progress:
         limit: at most this many subjects of the split (the first ones in cohort order).
         progress: show a tqdm bar.
         recipe: defaults to ``scenes/cohort.json``.
-        keep_raw: keep the phantom NIfTI/MGZ files beside the scenes (default: delete them).
+        keep_raw: keep the phantom files (uncompressed ``.nii`` T1/MRA, ``.mgz`` segmentation)
+            in the cache's ``raw/`` folder (default: delete them once the scene exists).
 
     Returns:
         Paths of ``.npz`` scenes (``Scene.load``) in cohort order; reused from the cache
