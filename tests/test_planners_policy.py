@@ -101,3 +101,24 @@ def test_another_target_is_rolled_out_toward_it(scene: Scene, model_dir: Path) -
     plan = planner.plan(scene, START, target)
     np.testing.assert_array_equal(plan.target, target)
     assert "target" in scene.landmarks and np.array_equal(scene.landmarks["target"], TARGET)
+
+
+def test_her_model_rolls_out_in_the_goal_environment(scene: Scene, tmp_path: Path) -> None:
+    from stable_baselines3 import SAC, HerReplayBuffer
+
+    from needlesim.env import GoalNeedleSteeringEnv
+
+    config = EnvConfig(observation="goal")
+    env = GoalNeedleSteeringEnv(scenes=[scene], config=config)
+    model = SAC("MultiInputPolicy", env, replay_buffer_class=HerReplayBuffer,
+                replay_buffer_kwargs={"copy_info_dict": True}, learning_starts=64, buffer_size=500,
+                seed=0, device="cpu", policy_kwargs={"net_arch": [16, 16]})
+    model.learn(80)
+    folder = tmp_path / "sac"
+    folder.mkdir()
+    model.save(folder / "model.zip")
+    document = {"algo": "sac", "env_config": config.to_dict(), "hyperparameters": {"her": True}}
+    (folder / "config.yaml").write_text(yaml.safe_dump(document))
+    plan = make_planner("sac", model_path=folder / "model.zip").plan(scene, START)
+    assert plan.info["her"] and plan.info["observation"] == "goal" and plan.n_steps >= 1
+    assert plan.reached_target == validate_plan(scene, plan).valid
