@@ -249,8 +249,9 @@ def _test_sentence(comparison: Any) -> str:
     if not comparison.omnibus:
         return f"no test ({comparison.note})"
     verdict = "equal" if comparison.equal_variances else "unequal"
-    text = (f"Bartlett {_p_text(comparison.bartlett_p)} ({verdict} variances); {comparison.omnibus} "
-            f"F = {comparison.omnibus_statistic:.3f}, {_p_text(comparison.omnibus_p)}; "
+    omnibus = (f"{comparison.omnibus} F = {comparison.omnibus_statistic:.3f}, {_p_text(comparison.omnibus_p)}"
+               if math.isfinite(comparison.omnibus_statistic) else f"{comparison.omnibus} undefined")
+    text = (f"Bartlett {_p_text(comparison.bartlett_p)} ({verdict} variances); {omnibus}; "
             f"Kruskal-Wallis {_p_text(comparison.kruskal_p)}; {comparison.posthoc}: ")
     pairs = comparison.pairwise
     significant = [f"{r.A} vs {r.B} ({_p_text(r.p)})" for r in pairs.itertuples() if r.significant]
