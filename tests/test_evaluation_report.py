@@ -92,3 +92,21 @@ def test_evaluate_command_end_to_end(tmp_path):
     assert len(ResultStore(out / "plans.csv").load()) == 4
     assert main(["evaluate", "--planners", "nosuch", "--scenes", str(scenes), "--out", str(out)]) == 2
     assert main(["evaluate", "--report-only", "--planners", "straight", "--out", str(out)]) == 0
+
+
+def test_planner_options_and_specs():
+    from needlesim.evaluation.commands import parse_option, planner_specs
+
+    assert parse_option("sac.model_path=models/sac.zip") == ("sac", "model_path", "models/sac.zip")
+    assert parse_option("rrt.time_limit=2.5") == ("rrt", "time_limit", 2.5)
+    with pytest.raises(ValueError, match="NAME.KEY=VALUE"):
+        parse_option("time_limit=3")
+    specs = planner_specs(["rrt", "straight"], rrt_time_limit=3.0, seed=9, options=["straight.aim_directions=0"])
+    assert dict(specs[0].options) == {"seed": 9, "time_limit": 3.0}
+    assert dict(specs[1].options) == {"aim_directions": 0}
+    with pytest.raises(ValueError, match="unknown"):
+        planner_specs(["rrt", "astar"], rrt_time_limit=None, seed=0, options=[])
+    with pytest.raises(ValueError, match="not in --planners"):
+        planner_specs(["rrt"], rrt_time_limit=None, seed=0, options=["sac.device=cpu"])
+    with pytest.raises(ValueError, match="twice"):
+        planner_specs(["rrt", "rrt"], rrt_time_limit=None, seed=0, options=[])
