@@ -1,9 +1,9 @@
 """``needlesim plan``: plan one insertion with any planner, print its metrics, write it out.
 
-Exit code: 0 when the plan reached the target and passed validation, 1 when the planner
-returned no valid plan (its status and reason are printed and still written), 2 for bad
-input (a missing file, an unknown planner, a start inside an obstacle is *not* bad input:
-it is a "no_plan" result, exit 1).
+Exit code: 0 when the plan reached the target and passed validation; 1 when the planner
+returned no valid plan (its status and reason are printed, and written with ``--out``),
+including a "no_plan" for a start inside an obstacle or an unreachable target; 2 for bad
+input (a missing scene or model file, an option that does not apply to the planner).
 """
 
 from __future__ import annotations
