@@ -170,7 +170,8 @@ def stand_in_model(algo: str, scene: Scene, folder: Path, steps: int = 200) -> P
 
 
 def bench_plans(scene: Scene, starts: list[np.ndarray], names: list[str], time_limit: float,
-                seed: int, stand_in: Path | None = None) -> tuple[dict[str, Any], dict[str, list[Any]]]:
+                seed: int, stand_in: Path | None = None,
+                models: dict[str, Path] | None = None) -> tuple[dict[str, Any], dict[str, list[Any]]]:
     """Plan from every start with every planner; returns per-planner summaries and plans.
 
     A policy without ``models/<algo>/model.zip`` is skipped, or, with ``stand_in`` (a
@@ -180,14 +181,15 @@ def bench_plans(scene: Scene, starts: list[np.ndarray], names: list[str], time_l
     all_plans: dict[str, list[Any]] = {}
     for name in names:
         options: dict[str, Any] = {}
-        if name in ("sac", "ppo", "ddpg") and not default_model_path(name).is_file():
+        name_shown = name
+        if name in (models or {}):
+            options = {"model_path": models[name]}
+        elif name in ("sac", "ppo", "ddpg") and not default_model_path(name).is_file():
             if stand_in is None:
                 summaries[name] = {"skipped": f"{default_model_path(name)} missing (train: python -m training.{name})"}
                 continue
             options = {"model_path": stand_in_model(name, scene, stand_in)}
             name_shown = name + "*"
-        else:
-            name_shown = name
         if name in ("rrt", "est", "kpiece"):
             options = {"time_limit": time_limit, "seed": seed}
         elif name == "rrt-volume":
@@ -218,10 +220,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--calls", type=int, default=7000, help="calls per callback timing")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, help="also write the results as JSON")
+    parser.add_argument("--model", action="append", default=[], metavar="ALGO=PATH",
+                        help="use this model.zip (with its run's config.yaml) for ALGO instead of "
+                        "models/<algo>/model.zip; repeatable")
     parser.add_argument("--no-stand-in", action="store_true",
                         help="skip policies without models/<algo>/model.zip instead of timing an "
                         "untrained stand-in (reported as <algo>*)")
     args = parser.parse_args(argv)
+    models = {}
+    for item in args.model:
+        algo, sep, path = item.partition("=")
+        if not sep or algo not in ("sac", "ppo", "ddpg"):
+            parser.error(f"--model must be sac=PATH, ppo=PATH or ddpg=PATH, got {item!r}")
+        models[algo] = Path(path)
 
     print("choosing the scene and reachable start points ...")
     scene, scene_name, starts, drawn = _choose_scene(args)
@@ -239,7 +250,7 @@ def main(argv: list[str] | None = None) -> int:
     names = [n.strip() for n in args.planners.split(",") if n.strip()]
     with tempfile.TemporaryDirectory(prefix="bench-planners-") as folder:
         stand_in = None if args.no_stand_in else Path(folder)
-        summaries, plans = bench_plans(scene, starts, names, args.time_limit, args.seed, stand_in)
+        summaries, plans = bench_plans(scene, starts, names, args.time_limit, args.seed, stand_in, models)
     rrt_plans = plans.get("rrt", [])
     if rrt_plans:
         rate = sum(p.info["propagations"] for p in rrt_plans) / sum(p.info["solve_time"] for p in rrt_plans)
