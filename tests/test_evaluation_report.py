@@ -65,6 +65,9 @@ def test_write_outputs_writes_every_file_and_cites_the_paper(tmp_path):
     table = pd.read_csv(tmp_path / "tables" / "path_length_mm.csv").set_index("planner")
     assert table.loc["rrt", "n"] == 35
     assert len(select_population(plans, "all")) == 120
+    plans.loc[(plans.planner == "ppo") & (plans.start_index == 1), "success"] = False
+    common = select_population(plans, "common")
+    assert len(common) == 3 * (35 - 4) and set(common.groupby("planner").size()) == {31}
 
 
 def test_empty_plans_raise(tmp_path):

@@ -54,8 +54,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="parallel workers (default: the CPUs available; 0 runs in this process)")
     parser.add_argument("--ray-address", default=None, metavar="auto|HOST:PORT|local",
                         help="run on a Ray cluster instead of the local pool ('local' starts one here)")
-    parser.add_argument("--population", default="success", choices=("success", "valid", "all"),
-                        help="plans that enter the metric tables and tests (default: successful ones)")
+    parser.add_argument("--population", default="success", choices=("success", "common", "valid", "all"),
+                        help="plans that enter the metric tables and tests (default: successful ones; "
+                             "common: only problems every planner solved)")
     parser.add_argument("--quick", action="store_true",
                         help="smoke test: 2 test scenes x 2 starts, RRT limit 2 s (explicit flags win)")
     parser.add_argument("--out", required=True, help="results folder")

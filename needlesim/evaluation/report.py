@@ -23,7 +23,7 @@ from needlesim.evaluation.statistics import (
 from needlesim.evaluation.tables import QUANTILE_COLUMNS, markdown_table, metric_markdown, quantile_table
 from needlesim.plan import atomic_write_text
 
-POPULATIONS = ("success", "valid", "all")
+POPULATIONS = ("success", "common", "valid", "all")
 
 
 @dataclass(frozen=True)
@@ -32,8 +32,9 @@ class ReportConfig:
 
     Attributes:
         population: rows the metric tables and tests use: ``"success"`` (plans that reached
-            the target without contact, default), ``"valid"`` (rows that were planned and
-            validated, successful or not, i.e. no error) or ``"all"``.
+            the target without contact, default), ``"common"`` (successful plans of the
+            problems that every planner solved: a like-for-like comparison), ``"valid"`` (rows
+            that were planned and validated, successful or not, i.e. no error) or ``"all"``.
         alpha: significance level (paper: 0.05).
         planner_order: row order of the tables (others follow alphabetically).
         provenance: lines about the run (command, seed, machine) printed at the top.
@@ -53,6 +54,11 @@ def select_population(plans: pd.DataFrame, population: str) -> pd.DataFrame:
     """The rows of ``plans`` that the metric tables and tests use (see :class:`ReportConfig`)."""
     if population == "success":
         return plans[plans["success"].astype(bool)]
+    if population == "common":
+        solved = plans[plans["success"].astype(bool)]
+        keys = solved["scene_id"].astype(str) + "/" + solved["start_index"].astype(str)
+        everyone = keys.groupby(keys).size() == plans["planner"].nunique()
+        return solved[keys.map(everyone)]
     if population == "valid":
         return plans[plans["status"] != "error"]
     if population == "all":
