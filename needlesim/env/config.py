@@ -29,6 +29,11 @@ START_SIDES = ("either", "left", "right", "tumor")
 """Sides of the midline the start region may use (paper III-B4; ``"tumor"`` is its
 future-work item (1): start on the tumor's side)."""
 
+START_FILTERS = ("any", "reachable")
+"""Which drawn start points an episode may use: ``"any"`` (the paper) or ``"reachable"``
+(only starts from which the target sphere passes the curvature and depth tests of
+:mod:`needlesim.reachability`)."""
+
 TUMOR_REWARD_MODES = ("once", "per_step")
 """When the tumor reward is paid: on the first step that enters the tumor (default) or on
 every step that ends inside it."""
@@ -107,6 +112,10 @@ class EnvConfig:
         start_width: left-right size of the start region in mm (paper III-B4, Fig. 3: 35).
         start_length: anterior-posterior size of the start region in mm (paper: 100).
         midline_gap: mm left free on each side of the midline (paper: 15).
+        start_filter: ``"any"`` (the paper: every start of the region) or ``"reachable"``
+            (needlesim extension: redraw, up to 64 candidates, until the target is not ruled
+            out by the 100 mm turning radius and the 150 mm depth; with the tip fixed
+            pointing inferior most starts of the paper's region cannot reach the target).
         probe_angles: number of candidate actions the clearance probes look along
             (needlesim extension; not in the paper).
         probe_distances: arc lengths in mm ahead of the tip at which each candidate arc is
@@ -129,6 +138,7 @@ class EnvConfig:
     start_width: float = 35.0
     start_length: float = 100.0
     midline_gap: float = 15.0
+    start_filter: str = "any"
     probe_angles: int = 8
     probe_distances: tuple[float, ...] = (5.0, 10.0, 20.0)
     probe_scale: float = 20.0
@@ -140,6 +150,8 @@ class EnvConfig:
             raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {self.action_mode!r}")
         if self.start_side not in START_SIDES:
             raise ValueError(f"start_side must be one of {START_SIDES}, got {self.start_side!r}")
+        if self.start_filter not in START_FILTERS:
+            raise ValueError(f"start_filter must be one of {START_FILTERS}, got {self.start_filter!r}")
         if not isinstance(self.reward, RewardWeights):
             raise TypeError(f"reward must be a RewardWeights, got {type(self.reward).__name__}")
         for name in ("max_angle", "step_length", "max_insertion", "target_radius",

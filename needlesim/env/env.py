@@ -38,6 +38,7 @@ from needlesim.env.scenes import SCENE_CACHE_SIZE, SceneSource, load_scene, reso
 from needlesim.kinematics import INSERTION_QUATERNION, Pose
 from needlesim.labels import LABEL_IDS, OBSTACLES, TUMOR
 from needlesim.plan import Plan
+from needlesim.reachability import reachable_mask
 from needlesim.scene import Scene
 
 __all__ = ["NeedleSteeringEnv", "GoalNeedleSteeringEnv"]
@@ -50,6 +51,8 @@ _STATUS = {
     "max_depth": "max_depth",
 }
 _RESET_OPTIONS = ("scene", "start")
+_REACHABLE_CANDIDATES = 64
+_INSERTION_DIRECTION = (0.0, 0.0, -1.0)  # tip_direction of INSERTION_QUATERNION
 _TWO_PI = 2.0 * math.pi
 
 
@@ -202,6 +205,20 @@ class NeedleSteeringEnv(gym.Env):
             ),
         )
 
+    def _draw_start(self, index: int, target: np.ndarray) -> np.ndarray:
+        """A start point of scene ``index`` drawn with ``np_random`` (``config.start_filter``)."""
+        config = self.config
+        region = self.start_region(index)
+        if config.start_filter == "any":
+            return region.sample(self.np_random, 1)[0]
+        candidates = region.sample(self.np_random, _REACHABLE_CANDIDATES)
+        ok = reachable_mask(
+            candidates, _INSERTION_DIRECTION, target, config.kappa, config.target_radius,
+            config.max_insertion,
+        )
+        # A scene whose region holds no reachable start falls back to the paper's draw.
+        return candidates[int(np.argmax(ok))]
+
     # ------------------------------------------------------------------ pickling
     def __getstate__(self) -> dict[str, Any]:
         """Drop per-process caches (FCL objects, grids, renderer); rebuilt on unpickling."""
@@ -237,7 +254,7 @@ class NeedleSteeringEnv(gym.Env):
         context = self._scene_context(index)
         start = options.get("start")
         if start is None:
-            start = self.start_region(index).sample(self.np_random, 1)[0]
+            start = self._draw_start(index, context.target)
         else:
             start = self._validate_start(context, start)
         self._context = context

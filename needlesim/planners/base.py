@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any, Protocol, Sequence, runtime_checkable
 import numpy as np
 
 from needlesim.kinematics import INSERTION_QUATERNION, Pose, tip_direction
+from needlesim.reachability import turning_gap
 from needlesim.labels import LABEL_IDS
 from needlesim.plan import Plan
 
@@ -172,29 +173,6 @@ def start_problem(scene: "Scene", pose: Pose) -> str | None:
         if label == LABEL_IDS[name]:
             return f"start {np.round(position, 3).tolist()} mm is inside the {name}"
     return None
-
-
-def turning_gap(
-    position: Sequence[float], direction: Sequence[float], target: Sequence[float], kappa: float
-) -> float:
-    """Distance (mm) from ``target`` to the core circle of the tip's turning torus, minus 1/kappa.
-
-    A needle whose curvature is at most ``kappa`` (mm^-1) leaving ``position`` along the
-    unit ``direction`` cannot reach, on any path shorter than about pi/kappa (314 mm at
-    0.01), a point strictly inside the solid torus swept by the turning circles of radius
-    1/kappa tangent to ``direction``. In the plane of ``direction`` and the target, with
-    ``a`` the distance ahead and ``r`` the distance sideways, the target is inside when
-    ``sqrt(a^2 + (r - 1/kappa)^2) < 1/kappa``; this returns that root minus 1/kappa, so a
-    value below ``-radius`` means no point of a target sphere of that radius is reachable.
-    ``inf`` for ``kappa == 0`` (a straight needle reaches only its own line).
-    """
-    if kappa <= 0.0:
-        return math.inf
-    big = 1.0 / kappa
-    vx, vy, vz = (target[0] - position[0], target[1] - position[1], target[2] - position[2])
-    ahead = vx * direction[0] + vy * direction[1] + vz * direction[2]
-    side = math.sqrt(max(vx * vx + vy * vy + vz * vz - ahead * ahead, 0.0))
-    return math.sqrt(ahead * ahead + (side - big) ** 2) - big
 
 
 def target_problem(
