@@ -105,8 +105,10 @@ class Pose:
         object.__setattr__(self, "quaternion", quaternion)
 
     @classmethod
-    def _trusted(cls, position: np.ndarray, quaternion: np.ndarray) -> "Pose":
-        """Build without validation: for values this module computed itself."""
+    def unchecked(cls, position: np.ndarray, quaternion: np.ndarray) -> "Pose":
+        """Build without validation, for arrays already known to be a finite position (3,) and
+        a unit quaternion (4,), e.g. states a planner computed with this module (they are
+        made read-only in place)."""
         pose = object.__new__(cls)
         position.setflags(write=False)
         quaternion.setflags(write=False)
@@ -233,7 +235,7 @@ def step(
     nz = qw * mz + qx * my - qy * mx + qz * mw
     nw = qw * mw - qx * mx - qy * my - qz * mz
     norm = math.sqrt(nx * nx + ny * ny + nz * nz + nw * nw)
-    return Pose._trusted(position, np.array((nx / norm, ny / norm, nz / norm, nw / norm)))
+    return Pose.unchecked(position, np.array((nx / norm, ny / norm, nz / norm, nw / norm)))
 
 
 def step_batch(

@@ -3,13 +3,14 @@
 :func:`validate_plan` trusts nothing the planner says. It replays the plan's roll
 increments through :func:`needlesim.kinematics.step` and checks, in path order:
 
-1. the start lies inside the volume and not inside an obstacle (label volume);
+1. the start lies inside the volume and not inside an obstacle (label volume, with the
+   inside test that follows the meshes: :meth:`needlesim.scene.Scene.inside_structure`);
 2. every pose is the kinematics step of the one before (5 mm arcs at the plan's kappa),
    and every bevel angle is the previous one plus the roll (mod 2 pi, from 0);
 3. every swept step is free of the ventricles and vessels
    (:func:`needlesim.collision.check_step`, exact swept capsule against the structures'
-   surfaces, needle ``radius``), and no pose lies in an obstacle voxel (label volume; the
-   environment's rule too: ``check_step`` refuses a step that starts in one);
+   surfaces, needle ``radius``), which also refuses a step that starts inside one (the
+   environment's rule);
 4. the whole dense arc stays inside the volume;
 5. the insertion is at most ``max_insertion`` (150 mm, 30 steps);
 6. the tip ends inside the target sphere (``|tip - target| <= target_radius``).
@@ -158,9 +159,8 @@ def validate_plan(
     start = plan.positions[0]
     if not bool(scene.inside_volume(start)[0]):
         return verdict("out_of_bounds", f"the start {np.round(start, 3).tolist()} mm is outside the volume")
-    start_label = int(scene.label_at(start)[0])
     for name in scene.obstacles:
-        if start_label == LABEL_IDS[name]:
+        if scene.inside_structure(start, LABEL_IDS[name])[0]:
             return verdict("collision", f"the start lies inside the {name}", 0, name)
 
     bad = np.nonzero((position_error > POSITION_TOLERANCE) | (quaternion_error > ANGLE_TOLERANCE))[0]

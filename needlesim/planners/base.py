@@ -168,9 +168,8 @@ def start_problem(scene: "Scene", pose: Pose) -> str | None:
     position = pose.position
     if not bool(scene.inside_volume(position)[0]):
         return f"start {np.round(position, 3).tolist()} mm is outside the volume {np.round(scene.bounds, 1).tolist()}"
-    label = int(scene.label_at(position)[0])
     for name in scene.obstacles:
-        if label == LABEL_IDS[name]:
+        if scene.inside_structure(position, LABEL_IDS[name])[0]:
             return f"start {np.round(position, 3).tolist()} mm is inside the {name}"
     return None
 

@@ -17,10 +17,10 @@ The problem OMPL sees:
   environment uses), one call per control with duration fixed to 1
   (``setMinMaxControlDuration(1, 1)``, ``setPropagationStepSize(1)``). The propagator also
   runs the swept-step collision check (:func:`needlesim.collision.check_step`, which also
-  refuses a step that starts in an obstacle voxel) and looks up the label of the step's end
-  (so a tip never stops in an obstacle voxel, as the validator requires), because control
-  planners validate motions by checking the *result* state only: a step that touches an
-  obstacle gets an out-of-range depth, which the validity checker rejects.
+  refuses a step that starts inside an obstacle; a step cannot end inside one without
+  crossing its surface), because control planners validate motions by checking the
+  *result* state only: a step that touches an obstacle gets an out-of-range depth, which
+  the validity checker rejects.
 - **Validity**: inside the sampling box, depth within ``max_insertion``, and the target
   still within reach (``depth + |tip - target| - radius <= max_insertion``: the tip cannot
   travel less than the straight distance), so the tree never grows where no plan can end.
@@ -61,7 +61,6 @@ from needlesim.planners.base import (
     target_problem,
     turning_gap,
 )
-from needlesim.labels import LABEL_IDS
 from needlesim.plan import Plan
 
 if TYPE_CHECKING:
@@ -213,7 +212,6 @@ class _NeedleProblem:
         self.low = tuple(float(v) for v in bounds[0])
         self.high = tuple(float(v) for v in bounds[1])
         self.collided_depth = 2.0 * config.max_insertion + 1.0
-        self.obstacle_labels = frozenset(LABEL_IDS[name] for name in scene.obstacles)
         self.propagations = 0
         self.collision_checks = 0
         self.validity_checks = 0
@@ -275,12 +273,12 @@ class _NeedleProblem:
 
         Every state the propagator starts from holds values written by this class: the
         validated start pose, or a pose :func:`needlesim.kinematics.step` computed (OMPL
-        copies them bit for bit). ``Pose._trusted`` is kinematics' unchecked constructor for
+        copies them bit for bit). ``Pose.unchecked`` is kinematics' unchecked constructor for
         exactly such values; the checked ``Pose(...)`` costs 3-5 times the step itself.
         """
         pose = state[0]
         rotation = pose.rotation()
-        return Pose._trusted(
+        return Pose.unchecked(
             np.array((pose.getX(), pose.getY(), pose.getZ())),
             np.array((rotation.x, rotation.y, rotation.z, rotation.w)),
         )
@@ -312,10 +310,7 @@ class _NeedleProblem:
         quaternion = moved.quaternion.tolist()
         if self.in_reach(x, y, z, quaternion, depth):
             self.collision_checks += 1
-            if (
-                check_step(self.scene, pose, roll, config.step_length, config.kappa, config.needle_radius).hit
-                or self.scene.label_at_point((x, y, z)) in self.obstacle_labels
-            ):
+            if check_step(self.scene, pose, roll, config.step_length, config.kappa, config.needle_radius).hit:
                 depth = self.collided_depth
         self.write_pose(result, [x, y, z], quaternion, depth)
 
