@@ -5,9 +5,7 @@ the paper's train/test split.
 from __future__ import annotations
 
 import json
-import os
 import re
-import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -21,6 +19,7 @@ from needlesim.anatomy.tumor import (
     TumorConfig, binarise_t1, conform_tumor, enhancing_mask, find_placement, place_tumor,
 )
 from needlesim.anatomy.vessels import VesselConfig, segment_vessels
+from needlesim.atomic import atomic_write_text
 from needlesim.labels import TUMOR
 
 INDEX_FORMAT = "needlesim.prepared/1"
@@ -197,16 +196,7 @@ def split_subjects(subjects: Sequence[str], n_train: int = 20, seed: int = 0) ->
 
 def write_json_atomic(path: Path, content: Any) -> Path:
     """Write JSON to a temporary file beside ``path``, then rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as handle:
-            json.dump(content, handle, indent=1)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return atomic_write_text(path, json.dumps(content, indent=1))
 
 
 @dataclass(frozen=True)
