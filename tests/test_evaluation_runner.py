@@ -75,7 +75,7 @@ def test_resume_after_an_interruption_equals_an_uninterrupted_run(scene_files, t
         run_tasks(tasks, parts, RunConfig(workers=0, progress=False, flush_every=1), on_result=interrupt)
     partial = ResultStore(parts / "plans.csv").load()
     assert len(partial) == 4  # every finished plan was kept, the file is complete CSV
-    assert not list(parts.glob(".plans.csv.*"))  # no temporary file left behind
+    assert not [p for p in parts.iterdir() if p.name.startswith(".")]  # no temporary file left behind
     summary = run_tasks(tasks, parts, RunConfig(workers=0, progress=False))
     assert summary.skipped == 4 and summary.ran == len(tasks) - 4
     pd.testing.assert_frame_equal(comparable_rows(ResultStore(parts / "plans.csv").load()),

@@ -188,7 +188,7 @@ def _cpus() -> int:
 
 
 def _append_run(out: Path, record: dict[str, Any]) -> None:
-    from needlesim.plan import atomic_write_text
+    from needlesim.atomic import atomic_write_text
 
     path = out / "run.json"
     runs = json.loads(path.read_text(encoding="utf-8")).get("runs", []) if path.exists() else []

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from needlesim.atomic import atomic_output
 from needlesim.evaluation.specs import MetricSpec
 
 
@@ -53,12 +54,9 @@ def box_plots(data: pd.DataFrame, metrics: Sequence[MetricSpec], path: str | Pat
     if title:
         figure.suptitle(title, fontsize=10)
     figure.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.stem}.tmp{path.suffix}")
     try:
-        figure.savefig(temporary, dpi=120)
-        temporary.replace(path)
+        with atomic_output(path) as temporary:
+            figure.savefig(temporary, dpi=120)
     finally:
         plt.close(figure)
-        temporary.unlink(missing_ok=True)
     return path

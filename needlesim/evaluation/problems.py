@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from needlesim.plan import atomic_write_text
+from needlesim.atomic import atomic_write_text
 
 STARTS_COLUMNS = ["scene_id", "scene_path", "start_index", "x", "y", "z", "seed", "side"]
 

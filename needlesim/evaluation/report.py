@@ -21,7 +21,7 @@ from needlesim.evaluation.statistics import (
     StatsConfig, compare_metrics, comparison_frames, success_cochran, success_rates,
 )
 from needlesim.evaluation.tables import QUANTILE_COLUMNS, markdown_table, metric_markdown, quantile_table
-from needlesim.plan import atomic_write_text
+from needlesim.atomic import atomic_write_text
 
 POPULATIONS = ("success", "common", "valid", "all")
 

@@ -29,7 +29,8 @@ import pandas as pd
 
 from needlesim.evaluation.metrics import MetricsConfig, plan_metrics
 from needlesim.evaluation.problems import Problem
-from needlesim.plan import Plan, atomic_write_text
+from needlesim.atomic import atomic_write_text
+from needlesim.plan import Plan
 
 KEY_COLUMNS = ["planner", "scene_id", "start_index"]
 ROW_COLUMNS = [
