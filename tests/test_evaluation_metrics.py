@@ -54,7 +54,7 @@ def test_straight_50_mm_path_has_length_50_and_no_rotation(scene):
 
 
 def test_length_inside_a_known_tumor_box(scene):
-    # Nearest-voxel labels: voxels z = 40..49 cover z in [39.5, 49.5): 10 mm of the column.
+    # Voxels z = 40..49: their surface (occupancy 0.5) lies at z = 39.5 and 49.5, 10 mm of the column.
     plan = make_plan((47.0, 32.0, 62.0), [0.0] * 12, kappa=0.0, target=(47.0, 32.0, 45.0))
     row = plan_metrics(scene, plan, valid=False, config=MetricsConfig(points_per_step=16))
     assert row["length_inside_tumor_mm"] == pytest.approx(10.0, abs=5.0 / 16)

@@ -101,9 +101,10 @@ def bevel_flips(actions: np.ndarray, threshold_deg: float = 90.0) -> int:
 
 
 def length_with_label(scene: object, points: np.ndarray, label: int = TUMOR) -> float:
-    """Length (mm) of the polyline ``points`` (N, 3) whose segments' midpoints carry ``label``.
+    """Length (mm) of the polyline ``points`` (N, 3) whose segments' midpoints lie inside ``label``.
 
-    Uses ``scene.label_at`` (nearest voxel), so the answer is exact up to the sampling step.
+    Uses ``scene.inside_structure`` (trilinear occupancy of the label volume > 0.5, the inside
+    test that agrees with the marching-cubes meshes), exact up to the sampling step.
     """
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3:
@@ -112,7 +113,7 @@ def length_with_label(scene: object, points: np.ndarray, label: int = TUMOR) -> 
         return 0.0
     segments = np.linalg.norm(np.diff(points, axis=0), axis=1)
     midpoints = 0.5 * (points[1:] + points[:-1])
-    inside = scene.label_at(midpoints) == label  # type: ignore[attr-defined]
+    inside = scene.inside_structure(midpoints, label)  # type: ignore[attr-defined]
     return float(segments[inside].sum())
 
 
