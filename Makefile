@@ -1,5 +1,6 @@
 # needlesim: two commands do all the set-up on a fresh machine.
 #   make demo   -> creates .venv, installs everything, runs the main job on the embedded default data
+#                  (python -m training.sac: cohort -> SAC training -> held-out evaluation)
 #   make test   -> creates .venv, installs everything (with dev extras), runs the test suite
 PYTHON ?= python3
 VENV   ?= .venv
@@ -11,7 +12,7 @@ TORCH_VERSION ?= 2.13.0
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: venv demo test bench clean-venv
+.PHONY: venv demo tour test bench clean-venv
 
 $(VENV)/.installed: pyproject.toml
 	bash scripts/install_system_deps.sh
@@ -23,7 +24,13 @@ $(VENV)/.installed: pyproject.toml
 
 venv: $(VENV)/.installed
 
+# The main job: build (and cache) the default synthetic cohort, train SAC with the paper's
+# hyperparameters (~10 min on 2 cores), evaluate it on held-out scenes beside a random policy.
 demo: venv
+	$(PY) -m training.sac
+
+# A one-minute tour of the core (scene, kinematics, collision, clearance) on a toy scene.
+tour: venv
 	$(PY) -m needlesim.demo
 
 test: venv
