@@ -50,6 +50,15 @@ def test_ppo_config_is_the_papers() -> None:
     assert h["clip_range"] == pytest.approx(0.2)
 
 
+@pytest.mark.parametrize("algo", ["sac", "ppo", "ddpg"])
+def test_run_settings_shared_by_the_three_configs(algo: str) -> None:
+    c = load_config(algo)
+    assert c.observation == "goal"
+    assert c.env_kwargs == {"action_mode": "increment"}
+    assert c.normalize == {"norm_obs": False, "norm_reward": True}
+    assert c.n_envs == 4 and c.n_timesteps > 0
+
+
 def test_ppo_policy_has_per_layer_activations() -> None:
     from gymnasium import spaces
     import numpy as np
@@ -88,6 +97,7 @@ def test_overrides_reach_nested_keys_and_read_yaml_values() -> None:
         ("sac", "policy_kwargs.activation_fn=swish", "unknown activation 'swish'"),
         ("sac", "noise_type=pink", "noise_type"),
         ("sac", "no_equals_sign", "expected key=value"),
+        ("sac", "normalize={norm_obs: true}", "norm_obs is not supported"),
     ],
 )
 def test_bad_options_are_named(algo: str, override: str, message: str) -> None:

@@ -171,6 +171,11 @@ def list_checkpoints(directory: Path) -> list[tuple[int, Path]]:
     return sorted(found)
 
 
+def vecnormalize_path(directory: Path, steps: int) -> Path:
+    """``<directory>/model_vecnormalize_<steps>_steps.pkl`` (SB3 CheckpointCallback naming)."""
+    return Path(directory) / f"{CHECKPOINT_PREFIX}_vecnormalize_{steps}_steps.pkl"
+
+
 def save_model_atomic(model: BaseAlgorithm, path: Path) -> Path:
     """``model.save`` to a temporary file in the same folder, then rename over ``path``."""
     path = Path(path)
@@ -199,6 +204,12 @@ def save_checkpoint(model: BaseAlgorithm, directory: Path, keep_replay_buffers: 
                          key=lambda p: int(p.name.split("_")[-2]))
         for old in buffers[:-keep_replay_buffers]:
             old.unlink(missing_ok=True)
+    vec_normalize = model.get_vec_normalize_env()
+    if vec_normalize is not None:
+        vn = vecnormalize_path(directory, steps)
+        tmp = vn.with_name(vn.name + ".tmp")
+        vec_normalize.save(str(tmp))
+        os.replace(tmp, vn)
     return path
 
 

@@ -42,7 +42,7 @@ def build_parser(algo: str) -> argparse.ArgumentParser:
     p.add_argument("--eval-scenes", nargs="+", default=None, metavar="PATH",
                    help="held-out scene files/folders for the final evaluation (default: the cohort's test split)")
     p.add_argument("--eval-limit", type=int, default=10, help="number of held-out test scenes to evaluate on")
-    p.add_argument("--eval-starts", type=int, default=5, help="start points per held-out scene")
+    p.add_argument("--eval-starts", type=int, default=10, help="start points per held-out scene")
     p.add_argument("--no-eval", action="store_true", help="skip the held-out evaluation")
     p.add_argument("--observation", default=None,
                    help="observation mode of the env: paper (7-D pose), goal (+ target in tip frame, distance), "

@@ -46,6 +46,7 @@ RUN_KEYS = frozenset(
         "noise_std",
         "noise_kwargs",
         "env_kwargs",
+        "normalize",
     }
 )
 # Constructor arguments the trainer sets itself (from flags), never from the config.
@@ -91,6 +92,7 @@ class TrainConfig:
     noise_std: float = 0.1
     noise_kwargs: Mapping[str, Any] = field(default_factory=dict)
     env_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    normalize: Mapping[str, Any] = field(default_factory=dict)
 
     def to_mapping(self) -> dict[str, Any]:
         """The flat RL-Zoo mapping of this config (what :func:`config_from_mapping` reads)."""
@@ -102,7 +104,8 @@ class TrainConfig:
                        noise_kwargs=copy.deepcopy(dict(self.noise_kwargs)))
         out.update(n_timesteps=self.n_timesteps, n_envs=self.n_envs, observation=self.observation,
                    her=self.her, her_kwargs=copy.deepcopy(dict(self.her_kwargs)),
-                   env_kwargs=copy.deepcopy(dict(self.env_kwargs)))
+                   env_kwargs=copy.deepcopy(dict(self.env_kwargs)),
+                   normalize=copy.deepcopy(dict(self.normalize)) if self.normalize else False)
         return out
 
     def to_yaml_dict(self) -> dict[str, Any]:
@@ -215,8 +218,10 @@ def config_from_mapping(algo: str, env_id: str, mapping: Mapping[str, Any]) -> T
     observation = m.pop("observation", None)
     if observation is not None and not isinstance(observation, str):
         raise ConfigError(f"option 'observation' (--observation) must be a name, got {observation!r}")
+    normalize = _normalize(m.pop("normalize", False))
     cfg = TrainConfig(
         algo=algo,
+        normalize=normalize,
         env_id=env_id,
         policy=policy,
         n_timesteps=n_timesteps,
@@ -233,6 +238,25 @@ def config_from_mapping(algo: str, env_id: str, mapping: Mapping[str, Any]) -> T
     )
     _check_values(cfg)
     return cfg
+
+
+def _normalize(value: Any) -> dict[str, Any]:
+    """RL-Zoo ``normalize``: false, true (= rewards only) or a VecNormalize mapping; {} means off."""
+    if value is False or value is None:
+        return {}
+    if value is True:
+        return {"norm_obs": False, "norm_reward": True}
+    if not isinstance(value, dict):
+        raise ConfigError(f"option 'normalize' must be true, false or a mapping, got {value!r}")
+    allowed = {"norm_obs", "norm_reward", "clip_reward"}
+    unknown = sorted(set(value) - allowed)
+    if unknown:
+        raise ConfigError(f"option 'normalize': unknown keys {unknown}; valid: {sorted(allowed)}")
+    if value.get("norm_obs", False):
+        raise ConfigError("option 'normalize': norm_obs is not supported (the env already scales its "
+                          "observations; a trained model would then need the running statistics to act)")
+    return {"norm_obs": False, "norm_reward": bool(value.get("norm_reward", True)),
+            **({"clip_reward": float(value["clip_reward"])} if "clip_reward" in value else {})}
 
 
 def _check_algo(algo: str) -> None:

@@ -40,7 +40,7 @@ from stable_baselines3.common.noise import (
     OrnsteinUhlenbeckActionNoise,
     VectorizedActionNoise,
 )
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from training import envs
 from training.callbacks import (
@@ -52,6 +52,7 @@ from training.callbacks import (
     list_checkpoints,
     replay_buffer_path,
     save_checkpoint,
+    vecnormalize_path,
     save_model_atomic,
 )
 from training.config import ALGORITHMS, OFF_POLICY, TrainConfig, config_from_mapping
@@ -193,6 +194,18 @@ def options_from_run(out: Path, n_timesteps: int | None = None, device: str | No
     )
 
 
+def _normalized(env: VecEnv, opts: RunOptions, cfg: TrainConfig) -> VecNormalize:
+    """Wrap ``env`` in VecNormalize (rewards only); on resume, restore the saved running statistics."""
+    ckpts = list_checkpoints(opts.out / "checkpoints") if opts.resume else []
+    if ckpts:
+        path = vecnormalize_path(opts.out / "checkpoints", ckpts[-1][0])
+        if not path.is_file():
+            raise FileNotFoundError(f"--resume: VecNormalize statistics {path} are missing")
+        return VecNormalize.load(str(path), env)
+    gamma = float(cfg.hyperparams.get("gamma", 0.99))
+    return VecNormalize(env, gamma=gamma, **dict(cfg.normalize))
+
+
 def _resume_model(opts: RunOptions, env: VecEnv) -> BaseAlgorithm:
     ckpts = list_checkpoints(opts.out / "checkpoints")
     if not ckpts:
@@ -220,6 +233,8 @@ def train(opts: RunOptions) -> RunResult:
     if needle:
         envs.preload_scenes(env, opts.progress, "loading training scenes")
     env_cfg = envs.env_config(cfg).to_dict() if needle else None
+    if cfg.normalize:
+        env = _normalized(env, opts, cfg)
     if opts.resume:
         model = _resume_model(opts, env)
     else:

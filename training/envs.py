@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
@@ -89,19 +90,20 @@ def make_env(config: TrainConfig, scenes: Sequence[Path] | None) -> gym.Env:
 
 
 def preload_scenes(env: gym.Env | VecEnv, progress: bool = True, desc: str = "loading scenes") -> None:
-    """Load every scene of a needle env (or of a DummyVecEnv's first env) now, with a progress bar.
+    """Prepare every scene of a needle env (or of a DummyVecEnv's first env) now, with a progress bar.
 
-    A 256^3 scene takes seconds to load (meshes, FCL trees, clearance grid); loading them up
-    front keeps that out of the training progress bar's rate and ETA. The scenes are cached per
-    process, so the other envs of a DummyVecEnv reuse them.
+    A 256^3 scene costs seconds on first use (clearance grids at its first reset, FCL trees at its
+    first step); doing it up front keeps that out of the training bar's rate and ETA. The work is
+    cached on the scene objects, which the envs of one process share. Call before seeding: it
+    resets and steps the raw env.
     """
     from tqdm.auto import tqdm
 
     first = env.envs[0] if isinstance(env, DummyVecEnv) else env
     base = first.unwrapped
     for i in tqdm(range(base.n_scenes), desc=desc, unit="scene", disable=not progress):
-        base.get_scene(i)
-        base.start_region(i)
+        base.reset(options={"scene": i})
+        base.step(np.zeros(base.action_space.shape, dtype=base.action_space.dtype))
 
 
 def make_vec_env(config: TrainConfig, scenes: Sequence[Path] | None, seed: int,

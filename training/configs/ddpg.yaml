@@ -27,7 +27,7 @@ needlesim/NeedleSteering-v0:
     net_arch: [400, 300]
     activation_fn: relu
   # --- run settings (not in the paper) ---
-  n_timesteps: 40000
+  n_timesteps: 120000
   n_envs: 4
   observation: goal
   her: false
@@ -35,4 +35,6 @@ needlesim/NeedleSteering-v0:
     n_sampled_goal: 4
     goal_selection_strategy: future
     copy_info_dict: true  # the needle env relabels rewards from the stored step infos
-  env_kwargs: {}
+  normalize: true  # VecNormalize, rewards only (the paper's rewards reach 1e4)
+  env_kwargs:
+    action_mode: increment  # the action is the roll of the needle (bicycle-model input)

@@ -27,8 +27,10 @@ needlesim/NeedleSteering-v0:
     pi_activations: [relu, tanh]
     vf_activations: [relu, linear]
   # --- run settings (not in the paper) ---
-  n_timesteps: 300000
+  n_timesteps: 600000
   n_envs: 4
   observation: goal
   her: false
-  env_kwargs: {}
+  normalize: true  # VecNormalize, rewards only (the paper's rewards reach 1e4)
+  env_kwargs:
+    action_mode: increment  # the action is the roll of the needle (bicycle-model input)

@@ -20,7 +20,7 @@ needlesim/NeedleSteering-v0:
     net_arch: [256, 256]
     activation_fn: relu
   # --- run settings (not in the paper; chosen so the default run takes ~10 min on 2 cores) ---
-  n_timesteps: 40000
+  n_timesteps: 120000
   n_envs: 4
   observation: goal
   her: false
@@ -28,4 +28,6 @@ needlesim/NeedleSteering-v0:
     n_sampled_goal: 4
     goal_selection_strategy: future
     copy_info_dict: true  # the needle env relabels rewards from the stored step infos
-  env_kwargs: {}
+  normalize: true  # VecNormalize, rewards only (the paper's rewards reach 1e4)
+  env_kwargs:
+    action_mode: increment  # the action is the roll of the needle (bicycle-model input)
