@@ -173,6 +173,20 @@ def test_ctrl_c_saves_a_checkpoint_and_exits_cleanly(scenes: dict[str, Path], tm
     assert json.loads((out / "summary.json").read_text())["status"] == "interrupted"
 
 
+def test_evaluate_command_on_a_saved_model(sac_run: Path, scenes: dict[str, Path], tmp_path: Path,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    from training import evaluate
+
+    out = tmp_path / "eval.json"
+    assert evaluate.main([str(sac_run), "--eval-scenes", str(scenes["test"]), "--eval-starts", "2",
+                          "--no-progress", "--json", str(out)]) == 0
+    assert "| success rate |" in capsys.readouterr().out
+    assert json.loads(out.read_text())["trained"]["episodes"] == 2
+    with pytest.raises(SystemExit):
+        evaluate.main([str(tmp_path)])
+    assert "MODEL_DIR" in capsys.readouterr().err
+
+
 def test_load_model_reports_space_mismatch(sac_run: Path, scenes: dict[str, Path]) -> None:
     paper = load_config("sac", overrides=["observation=paper"])
     env = make_env(paper, [scenes["test"]])

@@ -124,6 +124,8 @@ class ProgressCallback(BaseCallback):
 
     def _on_step(self) -> bool:
         assert self.bar is not None
+        if self.model.num_timesteps > self.bar.total:  # PPO ends on a whole rollout
+            self.bar.total = self.model.num_timesteps
         self.bar.update(self.model.num_timesteps - self._last)
         self._last = self.model.num_timesteps
         if self.n_calls % 50 == 0:

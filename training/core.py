@@ -169,11 +169,11 @@ def config_document(opts: RunOptions, env_config: dict[str, Any] | None) -> dict
     }
 
 
-def read_run_config(out: Path) -> dict[str, Any]:
-    """Read ``<out>/config.yaml`` written by a previous run."""
+def read_run_config(out: Path, flag: str = "--resume") -> dict[str, Any]:
+    """Read ``<out>/config.yaml`` written by a previous run (``flag`` names the argument in errors)."""
     path = Path(out) / "config.yaml"
     if not path.is_file():
-        raise FileNotFoundError(f"--resume: {str(out)!r} is not a run folder (no config.yaml)")
+        raise FileNotFoundError(f"{flag}: {str(out)!r} is not a run or model folder (no config.yaml)")
     return yaml.safe_load(path.read_text())
 
 
