@@ -54,7 +54,9 @@ def test_ppo_config_is_the_papers() -> None:
 def test_run_settings_shared_by_the_three_configs(algo: str) -> None:
     c = load_config(algo)
     assert c.observation == "goal"
-    assert c.env_kwargs == {"action_mode": "increment"}
+    assert c.env_kwargs["action_mode"] == "increment"
+    # SAC's default starts on the tumor's side (paper future work (1)); PPO/DDPG keep the paper's region
+    assert c.env_kwargs.get("start_side", "either") == ("tumor" if algo == "sac" else "either")
     assert c.normalize == {"norm_obs": False, "norm_reward": True}
     assert c.n_envs == 4 and c.n_timesteps > 0
 

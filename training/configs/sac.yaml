@@ -31,3 +31,4 @@ needlesim/NeedleSteering-v0:
   normalize: true  # VecNormalize, rewards only (the paper's rewards reach 1e4)
   env_kwargs:
     action_mode: increment  # the action is the roll of the needle (bicycle-model input)
+    start_side: tumor  # paper's future-work (1): starts on the tumor's side; "either" is the paper's region
