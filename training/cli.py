@@ -30,30 +30,29 @@ def build_parser(algo: str) -> argparse.ArgumentParser:
             "Ctrl-C saves a checkpoint; --resume continues it."
         ),
         epilog=SECURITY_NOTE + " See docs/training.md.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("--timesteps", type=int, default=None,
                    help="total environment steps to train (default: n_timesteps of the config, sized for ~10 min on 2 cores)")
     p.add_argument("--split", default="train", choices=("train", "test"),
-                   help="cohort split to train on (needlesim.anatomy.cohort); ignored with --scenes")
+                   help="cohort split to train on (needlesim.anatomy.cohort; default %(default)s); ignored with --scenes")
     p.add_argument("--train-limit", type=int, default=None, help="use only the first N training scenes")
     p.add_argument("--scenes", nargs="+", default=None, metavar="PATH",
                    help="training scene files (.npz) or folders of them, instead of the cohort")
     p.add_argument("--eval-scenes", nargs="+", default=None, metavar="PATH",
                    help="held-out scene files/folders for the final evaluation (default: the cohort's test split)")
-    p.add_argument("--eval-limit", type=int, default=10, help="number of held-out test scenes to evaluate on")
-    p.add_argument("--eval-starts", type=int, default=10, help="start points per held-out scene")
+    p.add_argument("--eval-limit", type=int, default=10, help="number of held-out test scenes to evaluate on (default %(default)s)")
+    p.add_argument("--eval-starts", type=int, default=10, help="start points per held-out scene (default %(default)s)")
     p.add_argument("--no-eval", action="store_true", help="skip the held-out evaluation")
     p.add_argument("--observation", default=None,
                    help="observation mode of the env: paper (7-D pose), goal (+ target in tip frame, distance), "
                         "clearance (+ clearance probes), full (default: the config's, 'goal')")
-    p.add_argument("--seed", type=int, default=0, help="random seed (torch, numpy, envs, action noise)")
+    p.add_argument("--seed", type=int, default=0, help="random seed of torch, numpy, the envs and the action noise (default %(default)s)")
     p.add_argument("--n-envs", type=int, default=None, help="parallel environments in one DummyVecEnv (default: the config's)")
     p.add_argument("--out", type=Path, default=None,
                    help="run folder (default: runs/<algo>/<date-time>-seed<seed>)")
-    p.add_argument("--device", default="cpu", help="torch device: cpu, cuda, auto")
+    p.add_argument("--device", default="cpu", help="torch device: cpu, cuda, auto (default %(default)s)")
     p.add_argument("--threads", type=int, default=1,
-                   help="torch CPU threads (1 is fastest for these small networks on a shared 2-core machine)")
+                   help="torch CPU threads (1 is fastest for these small networks; default %(default)s)")
     p.add_argument("--resume", type=Path, default=None, metavar="RUN_DIR",
                    help="continue the run in RUN_DIR from its newest checkpoint (with its replay buffer); "
                         "its saved config is used, --timesteps may raise the total")
@@ -64,8 +63,8 @@ def build_parser(algo: str) -> argparse.ArgumentParser:
     if algo in OFF_POLICY:
         p.add_argument("--her", action="store_true",
                        help="Hindsight Experience Replay (SB3 HerReplayBuffer) on the goal-conditioned env")
-    p.add_argument("--checkpoint-freq", type=int, default=10_000, help="save a checkpoint every N steps")
-    p.add_argument("--video-episodes", type=int, default=3, help="held-out episodes in episodes.mp4 (0: no video)")
+    p.add_argument("--checkpoint-freq", type=int, default=10_000, help="save a checkpoint every N steps (default %(default)s)")
+    p.add_argument("--video-episodes", type=int, default=3, help="held-out episodes rendered to <out>/videos/*.mp4 (0: no video; default %(default)s)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
