@@ -47,6 +47,8 @@ def box_plots(data: pd.DataFrame, metrics: Sequence[MetricSpec], path: str | Pat
         if marks:
             axis.plot(*zip(*marks), "x", color="red", markersize=7, label=reference_label)
             axis.legend(fontsize=7, loc="best")
+        if spec.log_scale and all(len(v) == 0 or v.min() > 0 for v in samples) and positions:
+            axis.set_yscale("log")
         axis.set_xticks(range(1, len(names) + 1), [n.upper() for n in names], rotation=30)
         axis.set_xlim(0.4, len(names) + 0.6)
         axis.set_title(spec.label, fontsize=9)

@@ -18,6 +18,7 @@ class MetricSpec:
         higher_is_better: direction of "better" (the paper states it for Tables I-V).
         paper_table: the paper's table number ("I".."V") or ``None`` for needlesim's extras.
         decimals: decimals used when printing tables (the paper's own precision).
+        log_scale: plot on a logarithmic axis (heavy-tailed, positive values).
     """
 
     key: str
@@ -25,6 +26,7 @@ class MetricSpec:
     higher_is_better: bool
     paper_table: str | None = None
     decimals: int = 2
+    log_scale: bool = False
 
 
 #: The paper's five metrics in the order of Tables I-V, then needlesim's extras.
@@ -33,7 +35,7 @@ METRICS: tuple[MetricSpec, ...] = (
     MetricSpec("path_length_mm", "Path length (mm)", False, "II", 2),
     MetricSpec("length_inside_tumor_mm", "Length inside tumor (mm)", True, "III", 2),
     MetricSpec("total_rotation_deg", "Total rotation (deg)", False, "IV", 1),
-    MetricSpec("computation_time_s", "Computation time (s)", False, "V", 3),
+    MetricSpec("computation_time_s", "Computation time (s)", False, "V", 3, log_scale=True),
     MetricSpec("final_distance_to_target_mm", "Final distance to target (mm)", False, None, 2),
     MetricSpec("min_ventricle_distance_mm", "Minimum distance to ventricles (mm)", True, None, 2),
     MetricSpec("min_vessel_distance_mm", "Minimum distance to vessels (mm)", True, None, 2),
