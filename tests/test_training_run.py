@@ -187,6 +187,14 @@ def test_evaluate_command_on_a_saved_model(sac_run: Path, scenes: dict[str, Path
     assert "MODEL_DIR" in capsys.readouterr().err
 
 
+def test_load_model_dir_builds_the_matching_env(sac_run: Path, scenes: dict[str, Path]) -> None:
+    from training.loading import load_model_dir
+
+    model, env = load_model_dir(sac_run, [scenes["test"]])
+    obs, _ = env.reset(seed=1)
+    assert env.action_space.contains(model.predict(obs, deterministic=True)[0])
+
+
 def test_load_model_reports_space_mismatch(sac_run: Path, scenes: dict[str, Path]) -> None:
     paper = load_config("sac", overrides=["observation=paper"])
     env = make_env(paper, [scenes["test"]])

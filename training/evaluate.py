@@ -15,9 +15,8 @@ from pathlib import Path
 
 from training import envs
 from training.core import read_run_config
-from training.config import config_from_mapping
 from training.evaluation import format_table, heldout_evaluation, sample_eval_starts, write_json
-from training.loading import load_model
+from training.loading import load_model_dir
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -35,11 +34,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.eval_limit <= 0 or args.eval_starts <= 0:
             raise ValueError("--eval-limit and --eval-starts must be positive integers")
         doc = read_run_config(args.model_dir, "MODEL_DIR")
-        config = config_from_mapping(doc["algo"], doc["env_id"], doc["hyperparameters"])
         scenes = envs.resolve_scene_paths(args.eval_scenes, "test", args.eval_limit,
                                           "--eval-scenes" if args.eval_scenes else "--eval-scenes (cohort test split)")
-        env = envs.make_env(config, scenes)
-        model = load_model(args.model_dir / "model.zip", env, doc["algo"], device="cpu")
+        model, env = load_model_dir(args.model_dir, scenes)
     except (FileNotFoundError, ValueError, RuntimeError) as exc:
         p.error(str(exc))
     envs.preload_scenes(env, not args.no_progress, "loading held-out scenes")

@@ -134,3 +134,23 @@ def load_model(path: str | Path, env: gym.Env | Any | None = None, algo: str | N
         return ALGORITHMS[algo].load(path, env=env, device=device, custom_objects=custom)
     except AssertionError as exc:  # SB3 asserts an env for HerReplayBuffer
         raise ValueError(f"model {path}: {exc} (pass env= to continue training a HER model)") from exc
+
+
+def load_model_dir(model_dir: str | Path, scenes: Any, device: str = "cpu") -> tuple[BaseAlgorithm, gym.Env]:
+    """Load ``model_dir/model.zip`` with the env it was trained for, built on ``scenes``.
+
+    ``model_dir`` is a run folder or a shipped ``models/<algo>`` folder: its ``config.yaml`` gives
+    the algorithm and the env config (observation and action mode, start side, HER or not).
+    Returns ``(model, env)``; the spaces are checked. Trusted files only (pickled code).
+    """
+    from training.config import config_from_mapping
+    from training.envs import make_env
+
+    model_dir = Path(model_dir)
+    cfg_path = model_dir / "config.yaml"
+    if not cfg_path.is_file():
+        raise FileNotFoundError(f"model_dir: {str(model_dir)!r} is not a run or model folder (no config.yaml)")
+    doc = yaml.safe_load(cfg_path.read_text())
+    config = config_from_mapping(doc["algo"], doc["env_id"], doc["hyperparameters"])
+    env = make_env(config, scenes)
+    return load_model(model_dir / "model.zip", env, doc["algo"], device=device), env
