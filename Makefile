@@ -19,7 +19,7 @@ $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PIP) install --upgrade pip
 	$(PIP) install "torch==$(TORCH_VERSION)"
-	$(PIP) install -e ".[dev,ray]"
+	$(PIP) install -e ".[dev,ray,templates]"
 	touch $@
 
 venv: $(VENV)/.installed

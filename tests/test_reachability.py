@@ -57,3 +57,17 @@ def test_reachable_start_filter_only_draws_reachable_starts():
 def test_unknown_start_filter_is_refused():
     with pytest.raises(ValueError, match="start_filter"):
         EnvConfig(start_filter="best")
+
+
+def test_sample_starts_follows_the_filter():
+    scene = toy_scene(seed=1, shape=(96, 96, 96))
+    target = scene.landmarks["target"]
+    plain = NeedleSteeringEnv([scene], EnvConfig())
+    np.testing.assert_array_equal(
+        plain.sample_starts(0, np.random.default_rng(3), 5),
+        plain.start_region(0).sample(np.random.default_rng(3), 5),
+    )
+    filtered = NeedleSteeringEnv([scene], EnvConfig(start_filter="reachable"))
+    starts = filtered.sample_starts(0, np.random.default_rng(3), 20)
+    assert starts.shape == (20, 3)
+    assert reachable_mask(starts, (0, 0, -1), target, 0.01, 5.0, 150.0).all()

@@ -42,7 +42,7 @@ def sample_eval_starts(env: gym.Env, per_scene: int, seed: int = EVAL_SEED) -> l
     """``per_scene`` start points in each of ``env``'s scenes, as ``(scene index, xyz)``.
 
     Points come from the env's own start region (its ``EnvConfig`` start settings, paper
-    III-B4); the same seed gives the same starts.
+    III-B4, and its ``start_filter``); the same seed gives the same starts.
     """
     if per_scene <= 0:
         raise ValueError(f"--eval-starts must be a positive integer, got {per_scene}")
@@ -50,7 +50,7 @@ def sample_eval_starts(env: gym.Env, per_scene: int, seed: int = EVAL_SEED) -> l
     rng = np.random.default_rng(seed)
     starts = []
     for i in range(base.n_scenes):
-        for xyz in np.asarray(base.start_region(i).sample(rng, per_scene), dtype=float).reshape(-1, 3):
+        for xyz in np.asarray(base.sample_starts(i, rng, per_scene), dtype=float).reshape(-1, 3):
             starts.append((i, xyz))
     return starts
 

@@ -205,19 +205,22 @@ class NeedleSteeringEnv(gym.Env):
             ),
         )
 
-    def _draw_start(self, index: int, target: np.ndarray) -> np.ndarray:
-        """A start point of scene ``index`` drawn with ``np_random`` (``config.start_filter``)."""
+    def sample_starts(self, index: int, rng: np.random.Generator, n: int) -> np.ndarray:
+        """(n, 3) start points of scene ``index`` drawn with ``rng`` as episodes draw them:
+        from the start region (paper III-B4), keeping only starts that can reach the target
+        when ``config.start_filter == "reachable"`` (64 candidates per start; a scene whose
+        region holds too few reachable starts is topped up with the paper's draws)."""
         config = self.config
         region = self.start_region(index)
         if config.start_filter == "any":
-            return region.sample(self.np_random, 1)[0]
-        candidates = region.sample(self.np_random, _REACHABLE_CANDIDATES)
+            return region.sample(rng, n)
+        candidates = region.sample(rng, _REACHABLE_CANDIDATES * n)
         ok = reachable_mask(
-            candidates, _INSERTION_DIRECTION, target, config.kappa, config.target_radius,
-            config.max_insertion,
+            candidates, _INSERTION_DIRECTION, self._scene_context(index).target, config.kappa,
+            config.target_radius, config.max_insertion,
         )
-        # A scene whose region holds no reachable start falls back to the paper's draw.
-        return candidates[int(np.argmax(ok))]
+        order = np.concatenate([np.nonzero(ok)[0], np.nonzero(~ok)[0]])
+        return candidates[order[:n]]
 
     # ------------------------------------------------------------------ pickling
     def __getstate__(self) -> dict[str, Any]:
@@ -254,7 +257,7 @@ class NeedleSteeringEnv(gym.Env):
         context = self._scene_context(index)
         start = options.get("start")
         if start is None:
-            start = self._draw_start(index, context.target)
+            start = self.sample_starts(index, self.np_random, 1)[0]
         else:
             start = self._validate_start(context, start)
         self._context = context
