@@ -25,9 +25,29 @@ import trimesh
 from needlesim.atomic import atomic_output
 from needlesim.labels import GOAL, LABEL_IDS, OBSTACLES, STRUCTURES, validate_labels
 
-__all__ = ["Scene", "mesh_from_mask", "validate_affine"]
+__all__ = ["Scene", "mesh_from_mask", "scene_files", "validate_affine"]
 
 SCENE_FORMAT = "needlesim.scene/1"
+SCENE_SUFFIX = ".npz"
+
+
+def scene_files(entry: str | os.PathLike[str]) -> list[Path]:
+    """The scene files an argument names: a ``.npz`` file itself, or a folder's ``*.npz``
+    files sorted by name.
+
+    Raises:
+        FileNotFoundError: if ``entry`` does not exist.
+        ValueError: if it is a folder without scene files.
+    """
+    path = Path(entry).expanduser()
+    if path.is_dir():
+        found = sorted(path.glob(f"*{SCENE_SUFFIX}"))
+        if not found:
+            raise ValueError(f"scenes folder {path} holds no {SCENE_SUFFIX} scene files")
+        return found
+    if path.is_file():
+        return [path]
+    raise FileNotFoundError(f"scene path {path} does not exist")
 
 
 def validate_affine(affine: Any, name: str = "affine") -> np.ndarray:

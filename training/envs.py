@@ -11,9 +11,8 @@ import numpy as np
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
+from needlesim.scene import scene_files
 from training.config import ENV_ID, TrainConfig
-
-SCENE_SUFFIX = ".npz"
 
 
 def is_needle_env(env_id: str) -> bool:
@@ -32,16 +31,10 @@ def resolve_scene_paths(scenes: Sequence[str | Path] | None, split: str, limit: 
     if scenes:
         paths: list[Path] = []
         for entry in scenes:
-            p = Path(entry)
-            if p.is_dir():
-                found = sorted(p.glob(f"*{SCENE_SUFFIX}"))
-                if not found:
-                    raise FileNotFoundError(f"{flag}: folder {str(p)!r} holds no {SCENE_SUFFIX} scene file")
-                paths.extend(found)
-            elif p.is_file():
-                paths.append(p)
-            else:
-                raise FileNotFoundError(f"{flag}: scene file {str(p)!r} does not exist")
+            try:
+                paths.extend(scene_files(entry))
+            except (FileNotFoundError, ValueError) as error:
+                raise FileNotFoundError(f"{flag}: {error}") from None
         return paths[:limit] if limit else paths
     try:
         from needlesim.anatomy.cohort import cohort_scene_paths

@@ -14,7 +14,7 @@ import os
 from pathlib import Path
 from typing import Sequence, Union
 
-from needlesim.scene import Scene
+from needlesim.scene import Scene, scene_files
 
 __all__ = ["SceneSource", "load_scene", "resolve_sources", "SCENE_CACHE_SIZE"]
 
@@ -73,16 +73,7 @@ def resolve_sources(
         if isinstance(item, Scene):
             sources.append(item)
         elif isinstance(item, (str, os.PathLike)):
-            path = Path(item).expanduser()
-            if path.is_dir():
-                found = sorted(path.glob("*.npz"))
-                if not found:
-                    raise ValueError(f"scenes directory {path} holds no .npz scene files")
-                sources.extend(found)
-            elif path.is_file():
-                sources.append(path)
-            else:
-                raise FileNotFoundError(f"scene path {path} does not exist")
+            sources.extend(scene_files(item))
         else:
             raise TypeError(
                 f"scenes entries must be paths or needlesim.scene.Scene objects, got "
