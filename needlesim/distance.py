@@ -24,6 +24,7 @@ Example::
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from typing import Literal, Sequence
 
@@ -103,7 +104,8 @@ def signed_distance_grid(scene: Scene, name: str) -> np.ndarray:
 
         mask = scene.labels == LABEL_IDS[name]
         spacing = tuple(float(s) for s in scene.voxel_size)
-        inside_positive = edt.sdf(mask, anisotropy=spacing, parallel=1).astype(np.float32)
+        threads = min(4, os.cpu_count() or 1)
+        inside_positive = edt.sdf(mask, anisotropy=spacing, parallel=threads).astype(np.float32)
         half = np.float32(0.5 * min(spacing))
         return np.where(mask, -inside_positive + half, -inside_positive - half).astype(np.float32)
 
