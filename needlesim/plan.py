@@ -181,14 +181,24 @@ class Plan:
 
     @classmethod
     def load_json(cls, path: str | os.PathLike[str]) -> "Plan":
-        """Read a plan written by :meth:`save_json`; errors name the file."""
+        """Read a plan written by :meth:`save_json`, or a ``needlesim plan --out`` export
+        (which wraps this dict under ``"plan"`` beside RAS/voxel coordinates and metrics).
+
+        Raises:
+            FileNotFoundError: if ``path`` does not exist.
+            ValueError: if it is not JSON or holds no plan; the message names the file.
+        """
         path = Path(path)
         try:
             data = json.loads(path.read_text(encoding="utf-8"))
         except FileNotFoundError:
             raise FileNotFoundError(f"plan file {path} does not exist") from None
-        except json.JSONDecodeError as error:
+        except (json.JSONDecodeError, UnicodeDecodeError) as error:
             raise ValueError(f"plan file {path} is not valid JSON: {error}") from None
+        if isinstance(data, dict) and "poses" not in data and isinstance(data.get("plan"), dict):
+            data = data["plan"]
+        if not isinstance(data, dict):
+            raise ValueError(f"plan file {path} holds no plan object")
         try:
             return cls.from_dict(data)
         except (ValueError, TypeError) as error:

@@ -49,3 +49,16 @@ def test_bad_plans_raise(tmp_path):
         Plan.load_json(bad)
     with pytest.raises(FileNotFoundError, match="nothing.json"):
         Plan.load_json(tmp_path / "nothing.json")
+
+
+def test_load_json_reads_the_plan_command_export(tmp_path):
+    from needlesim.planners.export import save_plan_json
+    from needlesim.synthetic import toy_scene
+
+    plan = make_plan()
+    path = save_plan_json(tmp_path / "export.json", plan, toy_scene())
+    loaded = Plan.load_json(path)
+    np.testing.assert_array_equal(loaded.poses, plan.poses)
+    (tmp_path / "list.json").write_text("[1, 2]")
+    with pytest.raises(ValueError, match="holds no plan"):
+        Plan.load_json(tmp_path / "list.json")

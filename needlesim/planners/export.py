@@ -133,22 +133,9 @@ def save_plan_json(
 
 
 def load_plan_json(path: str | os.PathLike[str]) -> Plan:
-    """Read a plan written by :func:`save_plan_json` or :meth:`Plan.save_json`.
-
-    Raises:
-        FileNotFoundError: if ``path`` does not exist.
-        ValueError: if it is not JSON or holds no plan; the message names the file.
-    """
-    path = Path(path)
-    data = _read_json(path, "plan")
-    if isinstance(data, dict) and data.get("format") == EXPORT_FORMAT:
-        data = data.get("plan")
-    if not isinstance(data, dict):
-        raise ValueError(f"plan file {path} holds no plan object")
-    try:
-        return Plan.from_dict(data)
-    except (ValueError, TypeError) as error:
-        raise ValueError(f"plan file {path}: {error}") from None
+    """Read a plan written by :func:`save_plan_json` or :meth:`Plan.save_json`
+    (:meth:`needlesim.plan.Plan.load_json` reads both)."""
+    return Plan.load_json(path)
 
 
 def _control_point(index: int, label: str, position: np.ndarray, description: str = "") -> dict[str, Any]:
