@@ -24,6 +24,7 @@ hyperparameters:
   env_kwargs:
     action_mode: increment
     start_side: tumor
+    start_filter: reachable
   normalize:
     norm_obs: false
     norm_reward: true
@@ -48,7 +49,7 @@ env_config:
   start_width: 35.0
   start_length: 100.0
   midline_gap: 15.0
-  start_filter: any
+  start_filter: reachable
   probe_angles: 8
   probe_distances:
   - 5.0
@@ -98,9 +99,9 @@ command:
 - -m
 - training.sac
 - --set
-- env_kwargs.start_side=tumor
+- env_kwargs.start_filter=reachable
 - --out
-- /tmp/runs/sac_tumor
+- /tmp/runs/sac_reachable
 versions:
   python: 3.11.7
   stable_baselines3: 2.9.2

@@ -32,3 +32,7 @@ needlesim/NeedleSteering-v0:
   env_kwargs:
     action_mode: increment  # the action is the roll of the needle (bicycle-model input)
     start_side: tumor  # paper's future-work (1): starts on the tumor's side; "either" is the paper's region
+    # Only starts from which the target is reachable under the 100 mm turning radius (docs/
+    # environment.md): with the paper's draw most episodes cannot be won and 10 minutes of SAC
+    # learn 4 % held-out success; with this 68 % (random policy: 6 %). "any" is the paper's draw.
+    start_filter: reachable
