@@ -28,6 +28,7 @@ hyperparameters:
     copy_info_dict: true
   env_kwargs:
     action_mode: increment
+    start_filter: reachable
   normalize:
     norm_obs: false
     norm_reward: true
@@ -52,7 +53,7 @@ env_config:
   start_width: 35.0
   start_length: 100.0
   midline_gap: 15.0
-  start_filter: any
+  start_filter: reachable
   probe_angles: 8
   probe_distances:
   - 5.0
@@ -102,7 +103,7 @@ command:
 - -m
 - training.ddpg
 - --out
-- /tmp/runs/ddpg_default
+- /tmp/runs/ddpg_reachable
 versions:
   python: 3.11.7
   stable_baselines3: 2.9.2

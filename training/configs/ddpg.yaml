@@ -38,3 +38,6 @@ needlesim/NeedleSteering-v0:
   normalize: true  # VecNormalize, rewards only (the paper's rewards reach 1e4)
   env_kwargs:
     action_mode: increment  # the action is the roll of the needle (bicycle-model input)
+    # Only starts from which the target is reachable (docs/environment.md, docs/training.md);
+    # "any" is the paper's draw, where most episodes cannot be won.
+    start_filter: reachable
