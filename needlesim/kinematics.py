@@ -41,6 +41,7 @@ __all__ = [
     "step",
     "step_batch",
     "tip_direction",
+    "wrap_angle",
 ]
 
 DEFAULT_STEP_LENGTH = 5.0
@@ -172,6 +173,11 @@ def rotation_matrix(quaternion: Sequence[float] | np.ndarray) -> np.ndarray:
 def rotate_vectors(quaternion: np.ndarray, vectors: np.ndarray) -> np.ndarray:
     """Rotate tip-local ``vectors`` (..., 3) into the scene frame by ``quaternion`` (..., 4)."""
     return np.einsum("...ij,...j->...i", rotation_matrix(quaternion), vectors)
+
+
+def wrap_angle(angle: np.ndarray | float) -> np.ndarray:
+    """Angles (rad) wrapped into [-pi, pi)."""
+    return (np.asarray(angle, dtype=np.float64) + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def tip_direction(pose: Pose) -> np.ndarray:

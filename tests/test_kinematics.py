@@ -159,3 +159,12 @@ def test_step_batch_rejects_mismatched_shapes():
         step_batch(np.zeros((2, 3)), np.tile([0, 0, 0, 1.0], (2, 1)), np.zeros(3))
     with pytest.raises(ValueError, match="unit"):
         step_batch(np.zeros((1, 3)), np.array([[0, 0, 0, 3.0]]), np.zeros(1))
+
+
+def test_wrap_angle_maps_into_minus_pi_to_pi():
+    from needlesim.kinematics import wrap_angle
+
+    values = wrap_angle(np.array([0.0, math.pi, -math.pi, 3 * math.pi / 2, -7.0, 20.0]))
+    assert np.all(values >= -math.pi) and np.all(values < math.pi)
+    np.testing.assert_allclose(np.cos(values), np.cos([0.0, math.pi, -math.pi, 3 * math.pi / 2, -7.0, 20.0]), atol=1e-12)
+    assert values[1] == pytest.approx(-math.pi)

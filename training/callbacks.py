@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import re
 import signal
 import threading
@@ -14,6 +13,8 @@ import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from tqdm import tqdm
+
+from needlesim.atomic import atomic_output
 
 CHECKPOINT_PREFIX = "model"
 _CKPT_RE = re.compile(rf"^{CHECKPOINT_PREFIX}_(\d+)_steps\.zip$")
@@ -181,9 +182,8 @@ def vecnormalize_path(directory: Path, steps: int) -> Path:
 def save_model_atomic(model: BaseAlgorithm, path: Path) -> Path:
     """``model.save`` to a temporary file in the same folder, then rename over ``path``."""
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    model.save(tmp)
-    os.replace(tmp, path)
+    with atomic_output(path) as tmp:
+        model.save(tmp)
     return path
 
 
@@ -199,19 +199,16 @@ def save_checkpoint(model: BaseAlgorithm, directory: Path, keep_replay_buffers: 
     path = save_model_atomic(model, checkpoint_path(directory, steps))
     if getattr(model, "replay_buffer", None) is not None:
         rb = replay_buffer_path(directory, steps)
-        tmp = rb.with_name(rb.name + ".tmp")
-        model.save_replay_buffer(tmp)  # type: ignore[attr-defined]
-        os.replace(tmp, rb)
+        with atomic_output(rb) as tmp:
+            model.save_replay_buffer(tmp)  # type: ignore[attr-defined]
         buffers = sorted(directory.glob(f"{CHECKPOINT_PREFIX}_replay_buffer_*_steps.pkl"),
                          key=lambda p: int(p.name.split("_")[-2]))
         for old in buffers[:-keep_replay_buffers]:
             old.unlink(missing_ok=True)
     vec_normalize = model.get_vec_normalize_env()
     if vec_normalize is not None:
-        vn = vecnormalize_path(directory, steps)
-        tmp = vn.with_name(vn.name + ".tmp")
-        vec_normalize.save(str(tmp))
-        os.replace(tmp, vn)
+        with atomic_output(vecnormalize_path(directory, steps)) as tmp:
+            vec_normalize.save(str(tmp))
     return path
 
 

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
@@ -18,6 +17,8 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+
+from needlesim.atomic import atomic_write_text
 
 Policy = Callable[[Any], np.ndarray]
 EVAL_SEED = 20240  # start points of the held-out evaluation; independent of the training seed
@@ -161,18 +162,12 @@ def format_table(summaries: dict[str, dict[str, float]]) -> str:
 
 def write_json(path: Path, data: Any) -> None:
     """Write JSON to ``path`` atomically (temporary file, then rename)."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(_finite(data), indent=2, default=_json_default, allow_nan=False) + "\n")
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(_finite(data), indent=2, default=_json_default, allow_nan=False) + "\n")
 
 
 def write_text(path: Path, text: str) -> None:
     """Write text to ``path`` atomically."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    atomic_write_text(path, text)
 
 
 def _finite(obj: Any) -> Any:

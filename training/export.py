@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
 import sys
 from collections.abc import Sequence
@@ -17,6 +16,7 @@ from pathlib import Path
 
 import yaml
 
+from needlesim.atomic import atomic_output
 from training.evaluation import format_table, write_text
 
 FILES = ("model.zip", "config.yaml", "summary.json", "evaluation.json", "evaluation.md")
@@ -71,9 +71,8 @@ def export(run: Path, dest: Path, command: str | None = None) -> Path:
         raise FileNotFoundError(f"RUN_DIR {run}: missing {missing} (is the run finished and evaluated?)")
     dest.mkdir(parents=True, exist_ok=True)
     for name in FILES:
-        tmp = dest / (name + ".tmp")
-        shutil.copyfile(run / name, tmp)
-        os.replace(tmp, dest / name)
+        with atomic_output(dest / name) as tmp:
+            shutil.copyfile(run / name, tmp)
     write_text(dest / "README.md", readme(run, command))
     return dest
 

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from needlesim.kinematics import DEFAULT_KAPPA, INSERTION_QUATERNION, Pose, tip_direction
+from needlesim.kinematics import DEFAULT_KAPPA, INSERTION_QUATERNION, Pose, tip_direction, wrap_angle
 from needlesim.labels import TUMOR
 from needlesim.plan import Plan
 
@@ -84,11 +84,6 @@ def total_roll_deg(actions: np.ndarray) -> float:
     if actions.size < 2:
         return 0.0
     return float(np.degrees(np.abs(wrap_angle(np.diff(actions))).sum()))
-
-
-def wrap_angle(angle: np.ndarray) -> np.ndarray:
-    """Angles (rad) wrapped to [-pi, pi)."""
-    return (np.asarray(angle, dtype=np.float64) + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def bevel_flips(actions: np.ndarray, threshold_deg: float = 90.0) -> int:

@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Any, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
-from needlesim.kinematics import INSERTION_QUATERNION, Pose, tip_direction
+from needlesim.kinematics import INSERTION_QUATERNION, Pose, tip_direction, wrap_angle
 from needlesim.reachability import turning_gap
 from needlesim.labels import LABEL_IDS
 from needlesim.plan import Plan
@@ -219,11 +219,6 @@ def prepare_scene(scene: "Scene", pose: Pose) -> None:
 
 
 # ---------------------------------------------------------------------------- outputs
-def wrap_angle(angle: np.ndarray | float) -> np.ndarray:
-    """Angles wrapped into [-pi, pi)."""
-    return (np.asarray(angle, dtype=np.float64) + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def bevel_angles(rolls: Sequence[float] | np.ndarray) -> np.ndarray:
     """Absolute bevel angles (n,) after each roll increment, relative to the insertion
     frame (the bevel starts at 0), wrapped into [-pi, pi)."""
