@@ -18,7 +18,6 @@ run folder::
 
 from __future__ import annotations
 
-import dataclasses
 import platform
 import sys
 import time
