@@ -498,6 +498,38 @@ def oracle_verdicts(scene: "Scene", poses: Sequence[Pose], target: np.ndarray, m
     return verdicts
 
 
+def screen_candidates(scene: "Scene", planner: Any, target: Any = None,
+                      config: EntrySearchConfig = EntrySearchConfig()
+                      ) -> tuple[np.ndarray, StartRegion, list[Pose], list[Solvability], float]:
+    """The candidate entries of ``planner`` on ``scene`` and the oracle's verdict on each.
+
+    The verdicts are memoised on the scene, so a second call for a planner with the same needle
+    model is a lookup. ``needlesim evaluate --protocol entry`` calls this once per scene and
+    planner before timing the search, so no planner's search time carries the screening's
+    first-call cost (which otherwise fell on whichever planner came first in a process).
+
+    Returns:
+        (target centre (3,) mm, region, K candidate poses, K verdicts, seconds spent screening).
+
+    Raises:
+        ValueError: for a target outside the volume, an empty or off-surface region, or an
+            open cone with a planner that only starts in the insertion frame.
+    """
+    centre = check_target(scene, target)
+    model = planner_model(planner)
+    if model.fixed_orientation and config.cone_deg > 0:
+        raise ValueError(f"entry cone {config.cone_deg:g} deg: planner {getattr(planner, 'name', planner)!r} starts "
+                         "every episode in the insertion frame (pointing inferior); use a cone of 0")
+    region = resolve_region(scene, config.region)
+    poses = candidate_poses(scene, region, centre, float(config.cone_deg), int(config.candidates))
+    began = time.perf_counter()
+    if config.oracle:
+        verdicts = oracle_verdicts(scene, poses, centre, model, config.cell_voxels)
+    else:
+        verdicts = [Solvability("unknown", "oracle switched off", "grid") for _ in poses]
+    return centre, region, poses, verdicts, time.perf_counter() - began
+
+
 def search_entries(scene: "Scene", planner: Any, target: Any = None,
                    config: EntrySearchConfig = EntrySearchConfig()) -> EntrySearchResult:
     """Search the entry region of ``scene`` for the best entry of ``planner`` (module docstring).
@@ -508,19 +540,7 @@ def search_entries(scene: "Scene", planner: Any, target: Any = None,
     """
 
     began = time.perf_counter()
-    centre = check_target(scene, target)
-    model = planner_model(planner)
-    if model.fixed_orientation and config.cone_deg > 0:
-        raise ValueError(f"entry cone {config.cone_deg:g} deg: planner {getattr(planner, 'name', planner)!r} starts "
-                         "every episode in the insertion frame (pointing inferior); use a cone of 0")
-    region = resolve_region(scene, config.region)
-    poses = candidate_poses(scene, region, centre, float(config.cone_deg), int(config.candidates))
-    oracle_began = time.perf_counter()
-    if config.oracle:
-        verdicts = oracle_verdicts(scene, poses, centre, model, config.cell_voxels)
-    else:
-        verdicts = [Solvability("unknown", "oracle switched off", "grid") for _ in poses]
-    oracle_time = time.perf_counter() - oracle_began
+    centre, region, poses, verdicts, oracle_time = screen_candidates(scene, planner, target, config)
     open_indices = [i for i, v in enumerate(verdicts) if v.open]
     planning_began = time.perf_counter()
     plans = plan_candidates(planner, scene, [poses[i] for i in open_indices], centre) if open_indices else []

@@ -317,3 +317,23 @@ def test_evaluate_entry_protocol_and_oracle_columns(tmp_path, column_scene):
     success = pd.read_csv(fixed / "success.csv")
     assert "open_rate" in success.columns
     assert "solvability oracle" in (fixed / "report.md").read_text()
+
+
+def test_screening_once_makes_the_searchs_oracle_a_lookup(open_scene, monkeypatch):
+    """The entry protocol screens each scene's candidates before timing the search; the search
+    must then reuse those verdicts (memoised on the scene) instead of judging them again."""
+    import needlesim.reachability as reachability
+    from needlesim.entry_search import EntrySearchConfig, screen_candidates, search_entries
+    from needlesim.planners import make_planner
+
+    config = EntrySearchConfig(region="26,44,22,26", candidates=4)
+    planner = make_planner("straight")
+    *_, screened, seconds = screen_candidates(open_scene, planner, config=config)
+    assert len(screened) == 4 and seconds >= 0.0
+
+    def judged_again(*args, **kwargs):
+        raise AssertionError("the search judged a candidate the screening had already judged")
+
+    monkeypatch.setattr(reachability, "solvability", judged_again)
+    result = search_entries(open_scene, planner, config=config)
+    assert [c.solvability for c in sorted(result.candidates, key=lambda c: c.index)] == screened

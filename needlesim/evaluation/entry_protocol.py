@@ -8,7 +8,11 @@ and ``entry_tables.md``, gives:
 
 - success per scene against the scenes the oracle does not prove unsolvable for that
   planner's needle (at least one candidate entry left open), with Wilson intervals;
-- the time of the whole search (oracle, planning of every open candidate, objective);
+- the time of the whole search (oracle lookup, planning of every open candidate, objective).
+  The oracle's screening of a scene's candidates is memoised on the scene, so before the
+  timed searches of a scene each planner's candidates are screened once, untimed, and that
+  time is the row's ``oracle_screening_s``: otherwise the first planner of each scene in a
+  process paid about 2 s of screening that the others then looked up;
 - the paper's metrics (Tables I-V) on the chosen plans.
 """
 
@@ -30,23 +34,25 @@ from needlesim.evaluation.tables import markdown_table, metric_markdown, quantil
 ENTRY_COLUMNS = [
     "planner", "scene_id", "scene_open", "candidates_tried", "candidates_reachable", "candidates_solved", "success",
     "entry_x", "entry_y", "entry_z", "entry_angle_deg", "search_time_s", "oracle_time_s", "planning_time_s",
-    "objective_time_s", "clearance_beyond_exempt_mm", "path_length_mm", "computation_time_s",
+    "objective_time_s", "oracle_screening_s", "clearance_beyond_exempt_mm", "path_length_mm", "computation_time_s",
     "min_obstacle_distance_mm", "nearest_obstacle", "length_inside_tumor_mm", "total_rotation_deg",
     "final_distance_to_target_mm", "status", "error",
 ]
 
 
 def entry_row(planner_name: str, scene_id: str, scene: Any, planner: Any, config: Any) -> dict[str, Any]:
-    """Search one scene with one planner and measure the chosen plan (one ``entry.csv`` row).
-    Never raises for a failing planner: the row then has status ``"error"``."""
+    """Screen the candidates (untimed, ``oracle_screening_s``), then search one scene with one
+    planner and measure the chosen plan (one ``entry.csv`` row). Never raises for a failing
+    planner: the row then has status ``"error"``."""
     # lazy: loads FCL, trimesh, scipy; needed only when this runs
-    from needlesim.entry_search import search_entries
+    from needlesim.entry_search import screen_candidates, search_entries
     from needlesim.evaluation.metrics import plan_metrics
 
     row: dict[str, Any] = {c: math.nan for c in ENTRY_COLUMNS}
     row.update(planner=planner_name, scene_id=scene_id, error="", status="", nearest_obstacle="none",
                success=False, scene_open=False)
     try:
+        row["oracle_screening_s"] = screen_candidates(scene, planner, config=config)[-1]
         result = search_entries(scene, planner, config=config)
         row.update(scene_open=result.reachable > 0, candidates_tried=result.tried,
                    candidates_reachable=result.reachable, candidates_solved=result.solved,
@@ -76,6 +82,8 @@ def read_entry_rows(path: str | Path) -> pd.DataFrame:
         return pd.DataFrame(columns=ENTRY_COLUMNS)
     frame = pd.read_csv(path, dtype={"planner": str, "scene_id": str, "status": str, "error": str,
                                      "nearest_obstacle": str}, keep_default_na=False, na_values=["", "nan", "NaN"])
+    if "oracle_screening_s" not in frame.columns:  # written before the screening was timed apart
+        frame["oracle_screening_s"] = math.nan
     missing = [c for c in ENTRY_COLUMNS if c not in frame.columns]
     if missing:
         raise ValueError(f"entry results file {path} lacks the column(s) {', '.join(missing)}")
@@ -124,7 +132,7 @@ def run_entry_protocol(specs: Sequence[Any], scene_paths: Sequence[str], out_dir
 
 def entry_success(frame: pd.DataFrame) -> pd.DataFrame:
     """Per planner: scenes, open scenes, successes, success over open scenes (Wilson 95 %),
-    and the search time (median, mean, max, s)."""
+    the search time (median, mean, max, s) and the untimed screening's median (s)."""
 
     rows = []
     for name, sub in frame.groupby("planner", sort=False):
@@ -138,6 +146,7 @@ def entry_success(frame: pd.DataFrame) -> pd.DataFrame:
                      "ci_high": float(rate["ci_high"]) if rate is not None else math.nan,
                      "search_median_s": float(times.median()), "search_mean_s": float(times.mean()),
                      "search_max_s": float(times.max()),
+                     "screening_median_s": float(pd.to_numeric(sub["oracle_screening_s"], errors="coerce").median()),
                      "candidates_reachable_mean": float(pd.to_numeric(sub["candidates_reachable"]).mean()),
                      "candidates_solved_mean": float(pd.to_numeric(sub["candidates_solved"]).mean())})
     return pd.DataFrame(rows).set_index("planner")
@@ -167,9 +176,11 @@ def write_entry_report(frame: pd.DataFrame, out_dir: str | Path, *, provenance: 
               "`open_scenes`: scenes where the solvability oracle leaves at least one candidate entry open for "
               "the planner's needle (the curved needle's model for the steered planners; the re-aimed rigid "
               "needle's for `straight`). `open_rate`: successes / open scenes, Wilson 95 % interval. Search "
-              "times include the oracle, planning every open candidate and measuring the objective.", "",
+              "times include the oracle's lookup, planning every open candidate and measuring the objective; "
+              "the oracle's screening of each scene's candidates runs once per planner before the timed search "
+              "(memoised on the scene; `screening_median_s`, the first planner's, is the real cost).", "",
               markdown_table(success, decimals={"open_rate": 3, "ci_low": 3, "ci_high": 3, "search_median_s": 3,
-                                                "search_mean_s": 3, "search_max_s": 3,
+                                                "search_mean_s": 3, "search_max_s": 3, "screening_median_s": 3,
                                                 "candidates_reachable_mean": 1, "candidates_solved_mean": 1},
                              index_label="planner"), "",
               "## The paper's metrics on the chosen plans", "",
