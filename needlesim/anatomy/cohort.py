@@ -42,8 +42,9 @@ class CohortRecipe:
     Attributes:
         name: label of the cohort.
         generator_version: bumped whenever the phantom generator changes its output. 3: the
-            shipped cohort; 4: the same with the arterial trunks moved out of brain tissue into
-            the cisterns and fissures (``VesselTreeConfig.subarachnoid_trunks``, docs/data.md).
+            IXI-like cohort of sessions 2-3; 4 (shipped since session 4): the same with the
+            arterial trunks moved out of brain tissue into the cisterns and fissures
+            (``VesselTreeConfig.subarachnoid_trunks``, docs/data.md).
         seed: root seed of every random choice.
         n_subjects: subjects (paper: 88).
         n_train: training subjects (paper: 20); the rest are test subjects (68).
@@ -57,7 +58,7 @@ class CohortRecipe:
     """
 
     name: str = "needlesim-synthetic-88"
-    generator_version: int = 3
+    generator_version: int = 4
     seed: int = 20230511
     n_subjects: int = 88
     n_train: int = 20
