@@ -15,25 +15,14 @@ from needlesim.scene import Scene
 from needlesim.synthetic import box_labels
 from needlesim.validation import validate_plan
 
-SHAPE = (60, 60, 100)
-START = np.array([30.0, 30.0, 90.0])
-TARGET = np.array([30.0, 30.0, 20.0])
-
-
-def _scene(labels: np.ndarray) -> Scene:
-    return Scene.from_labels(labels, None, landmarks={"target": TARGET})
+from corridor_scenes import SHAPE, START, TARGET, blocked_scene  # noqa: F401 (blocked_scene: a fixture)
+from corridor_scenes import corridor_scene as _scene
 
 
 @pytest.fixture(scope="module")
 def free_scene() -> Scene:
     """No obstacle between start and target (a scene needs one: a vessel in a far corner)."""
     return _scene(box_labels(SHAPE, (0, 0, 0), (4, 4, 4), 2))
-
-
-@pytest.fixture(scope="module")
-def blocked_scene() -> Scene:
-    """A ventricle box on the straight line from start to target."""
-    return _scene(box_labels(SHAPE, (28, 28, 52), (33, 33, 57), 1))
 
 
 @pytest.fixture(scope="module")
