@@ -308,6 +308,11 @@ def test_evaluate_entry_protocol_and_oracle_columns(tmp_path, column_scene):
     rows = pd.read_csv(entry / "entry.csv")
     assert len(rows) == 1 and bool(rows.loc[0, "success"]) and bool(rows.loc[0, "scene_open"])
     assert "Success per scene" in (entry / "entry_report.md").read_text()
+    assert rows.loc[0, "oracle_screening_s"] >= 0.0
+    (entry / "entry_report.md").unlink()
+    assert main(["evaluate", "--protocol", "entry", "--report-only", "--out", str(entry)]) == 0
+    report = (entry / "entry_report.md").read_text()
+    assert "1 searches in" in report and "searches/s on serial with 1 worker(s)" in report
 
     fixed = tmp_path / "fixed"
     assert main(["evaluate", "--planners", "straight", "--scenes", str(scenes), "--starts-per-scene", "2",

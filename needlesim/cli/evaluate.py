@@ -256,8 +256,9 @@ def _provenance_lines(out: Path) -> tuple[str, ...]:
         summary = run.get("summary", {})
         lines.append(f"run {number} ({run.get('started_utc')}, git {run.get('git_commit') or '?'}, "
                      f"{run.get('machine')}, {run.get('cpus')} CPUs, Python {run.get('python')}): "
-                     f"`{run.get('command')}`; {summary.get('ran', 0)} plans, "
-                     f"{summary.get('plans_per_s', 0.0):.3f} plans/s on {summary.get('backend')} with "
+                     f"`{run.get('command')}`; {summary.get('ran', 0)} {summary.get('unit', 'plans')} in "
+                     f"{summary.get('elapsed_s', 0.0):.0f} s, {summary.get('plans_per_s', 0.0):.3f} "
+                     f"{summary.get('unit', 'plans')}/s on {summary.get('backend')} with "
                      f"{summary.get('workers')} worker(s)")
     return tuple(lines)
 
@@ -277,8 +278,9 @@ def run_evaluate(args: argparse.Namespace) -> int:
     out = check_output_dir(args.out, "--out")
     if args.workers is not None and args.workers < 0:
         raise ValueError(f"--workers must be >= 0, got {args.workers}")
-    if args.report_only and not (out / "plans.csv").is_file():
-        raise ValueError(f"--report-only: {out} holds no plans.csv to report on")
+    results_file = "entry.csv" if getattr(args, "protocol", "paper") == "entry" else "plans.csv"
+    if args.report_only and not (out / results_file).is_file():
+        raise ValueError(f"--report-only: {out} holds no {results_file} to report on")
     info = provenance(args, command_line(args))
     names = list(args.planners or DEFAULT_PLANNERS)
     if getattr(args, "protocol", "paper") == "entry":
@@ -339,9 +341,11 @@ def _run_entry(args: argparse.Namespace, out: Path, info: dict[str, Any], names:
               f"{config.candidates} candidates each -> {out}", flush=True)
         started = time.perf_counter()
         run_entry_protocol(specs, paths, out, config, progress=not args.no_progress)
+        elapsed, searches = time.perf_counter() - started, len(paths) * len(specs)
         _append_run(out, {**info, "protocol": "entry", "scenes": len(paths), "candidates": config.candidates,
-                          "summary": {"ran": len(paths) * len(specs), "elapsed_s": time.perf_counter() - started,
-                                      "plans_per_s": 0.0, "backend": "serial", "workers": 0}})
+                          "summary": {"ran": searches, "unit": "searches", "elapsed_s": elapsed,
+                                      "plans_per_s": searches / elapsed if elapsed > 0 else 0.0,
+                                      "backend": "serial", "workers": 1}})
     frame = read_entry_rows(out / "entry.csv")
     written = write_entry_report(frame, out, provenance=_provenance_lines(out))
     print(f"wrote {len(written)} files; report: {written['entry_report_md']}")
