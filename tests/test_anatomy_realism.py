@@ -226,7 +226,7 @@ def test_cohort_report_on_the_toy_scene(toy_volume, tmp_path, capsys):
 
 # ---------------------------------------------------------------- generator v4: arteries out of the brain tissue
 def test_subarachnoid_trunks_leave_the_brain_tissue(template):
-    """Generator v4 moves the trunk centrelines out of brain tissue; v3 (the shipped cohort)
+    """Generator v4 (the shipped cohort) moves the trunk centrelines out of brain tissue; v3
     keeps its waypoint polylines, which cut through white matter and the brain-stem."""
     from scipy import ndimage
 
@@ -250,5 +250,5 @@ def test_subarachnoid_trunks_leave_the_brain_tissue(template):
     # the whole tree grows with the same random draws after the trunks
     trees = [grow_vessel_tree(template, np.random.default_rng(3), VesselTreeConfig(subarachnoid_trunks=f)) for f in (False, True)]
     assert len(trees[1].starts) > 0 and trees[1].kind.sum() == trees[0].kind.sum()  # same veins
-    assert load_recipe().phantom_config().vessels.subarachnoid_trunks is False  # the shipped v3 cohort is unchanged
-    assert CohortRecipe(generator_version=4).phantom_config().vessels.subarachnoid_trunks is True
+    assert load_recipe().generator_version == 4 and load_recipe().phantom_config().vessels.subarachnoid_trunks is True
+    assert CohortRecipe(generator_version=3).phantom_config().vessels.subarachnoid_trunks is False  # the old cohort rebuilds
