@@ -11,7 +11,8 @@ Figures printed (seconds, wall clock, best of ``--repeat`` runs):
 * phantom: writing one subject's T1 / FastSurfer segmentation / MRA files (uncompressed, as
   the cohort cache does) and one BraTS-like tumor, with the shipped recipe's settings
   (``needlesim/data/scenes/cohort.json``, what ``needlesim prepare --cohort`` runs); beside it the
-  phantom files with generator v4's trunks (``VesselTreeConfig.subarachnoid_trunks``);
+  phantom files with the other trunk geometry (generator v3's waypoint trunks when the recipe is
+  v4, as shipped since session 4; v4's ``VesselTreeConfig.subarachnoid_trunks`` otherwise);
 * prepare: the real pipeline on those files (conform, segment, threshold, place, compose);
 * scene: ``Scene.from_labels`` (marching cubes) and ``save``;
 * cohort estimate: 88 x (phantom + prepare + scene);
@@ -71,14 +72,16 @@ def main(argv: list[str] | None = None) -> int:
     template = load_template()
     recipe = load_recipe()
     config, tumor_config = recipe.phantom_config(), recipe.tumor_config()
-    v4_config = replace(config, vessels=replace(config.vessels, subarachnoid_trunks=True))
+    other_trunks = not config.vessels.subarachnoid_trunks
+    other_config = replace(config, vessels=replace(config.vessels, subarachnoid_trunks=other_trunks))
     t_depth, _ = best_of(1, lambda: template.signed_depth)
     t_tissue_depth, _ = best_of(1, lambda: template.tissue_depth)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         t_phantom, files = best_of(args.repeat, lambda: write_subject(tmp / "ixi", 1, (1, 0, 0), template, config, compress=False))
         t_tumor, tumor = best_of(args.repeat, lambda: write_brats_tumor(tmp / "brats", 1, (1, 1), tumor_config))
-        t_v4, _ = best_of(args.repeat, lambda: write_subject(tmp / "v4", 1, (1, 0, 0), template, v4_config, compress=False))
+        t_other, _ = best_of(args.repeat, lambda: write_subject(tmp / "other", 1, (1, 0, 0), template, other_config,
+                                                               compress=False))
         data, affine = read_intensities(files.t1)
         target = conformed_affine(affine, data.shape)
         M = np.linalg.inv(np.linalg.solve(target, affine))
@@ -119,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
         ("template signed depth (once per process)", t_depth),
         ("template tissue depth (once per process, generator v4 only)", t_tissue_depth),
         ("phantom: T1 + aseg + MRA files of one subject (shipped recipe)", t_phantom),
-        ("phantom: the same with generator v4 trunks", t_v4),
+        (f"phantom: the same with generator {'v4' if other_trunks else 'v3'} trunks", t_other),
         ("phantom: one BraTS-like tumor file", t_tumor),
         ("prepare: conform, segment, threshold, place, compose", t_prepare),
         ("scene: Scene.from_labels (marching cubes)", t_scene),
