@@ -1,9 +1,9 @@
 """Maximum-intensity projections of cohort vessels for docs/data.md (issue #12).
 
     python scripts/cohort_mips.py --old OLD_SCENE.npz --new NEW_SCENE.npz \
-        [--mra NEW-MRA.nii] --out docs/images
+        [--mra NEW-MRA.nii] --out docs/images [--titles "v3 cohort" "v4 cohort" --name cohort_vessels_v3_v4.png]
 
-Writes ``cohort_vessels_old_new.png``: the vessel label (after the 67 % threshold) of the old
+Writes ``cohort_vessels_old_new.png`` (or ``--name``): the vessel label (after the 67 % threshold) of the old
 and the new scene as axial / coronal / sagittal MIPs over the brain mask's outline, and with
 ``--mra`` ``cohort_mra_mip.png``: the raw synthetic TOF-MRA intensities (axial and coronal MIP).
 """
@@ -44,7 +44,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--new", required=True, help="the same subject in the new cohort (.npz)")
     parser.add_argument("--mra", default=None, help="a raw synthetic MRA file (.nii/.nii.gz) to show as intensity MIPs")
     parser.add_argument("--out", default="docs/images", help="output folder (default: %(default)s)")
+    parser.add_argument("--titles", nargs=2, default=("old cohort", "new cohort"), metavar=("OLD", "NEW"),
+                        help="row titles (default: %(default)s)")
+    parser.add_argument("--name", default="cohort_vessels_old_new.png",
+                        help="file name of the vessel picture in --out (default: %(default)s)")
     args = parser.parse_args(argv)
+    if not args.name.endswith(".png") or Path(args.name).name != args.name:
+        raise SystemExit(f"--name {args.name!r} must be a plain file name ending in .png")
     out = Path(args.out)
     if not out.is_dir():
         raise SystemExit(f"--out {out} is not a folder")
@@ -52,15 +58,15 @@ def main(argv: list[str] | None = None) -> int:
     import io
 
     fig, axes = plt.subplots(2, 3, figsize=(11, 7.5))
-    for row, (path, title) in zip(axes, ((args.old, "old cohort"), (args.new, "new cohort"))):
+    for row, path, title in zip(axes, (args.old, args.new), args.titles):
         _vessel_panels(row, Scene.load(path), title)
     fig.suptitle("Vessel voxels after the 67 % threshold (white) over the brain mask (grey)", fontsize=11)
     fig.tight_layout()
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=80)
     plt.close(fig)
-    atomic_write_bytes(out / "cohort_vessels_old_new.png", buffer.getvalue())
-    print(out / "cohort_vessels_old_new.png")
+    atomic_write_bytes(out / args.name, buffer.getvalue())
+    print(out / args.name)
     if args.mra:
         import nibabel as nib
 
