@@ -27,6 +27,23 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
+def fixed_start_problems(split: str, starts_per_scene: int, seed: int, limit: int | None = None) -> list[tuple]:
+    """The fixed-start protocol's problems on a cohort split, as ``plan_problems`` takes them:
+    one ``(scene, [start (3,) mm, ...], None)`` per scene, the starts drawn as ``needlesim
+    evaluate`` draws them (``draw_starts``, the same seed)."""
+    from tqdm.auto import tqdm
+
+    from needlesim.anatomy.cohort import cohort_scene_paths
+    from needlesim.evaluation.problems import draw_starts
+    from needlesim.scene import Scene
+
+    paths = [str(p) for p in cohort_scene_paths(split, limit=limit)]
+    scenes = {p: Scene.load(p) for p in tqdm(paths, desc=f"loading {split} scenes", unit="scene")}
+    starts = draw_starts(paths, starts_per_scene, seed, load=lambda p: scenes[p])
+    return [(scenes[path], [np.array(r[["x", "y", "z"]], dtype=float) for _, r in group.iterrows()], None)
+            for path, group in starts.groupby("scene_path", sort=False)]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--algo", default="sac", choices=("sac", "ppo", "ddpg"))
@@ -45,19 +62,12 @@ def main(argv: list[str] | None = None) -> int:
     import torch
     from tqdm.auto import tqdm
 
-    from needlesim.anatomy.cohort import cohort_scene_paths
     from needlesim.cli.evaluate import DEFAULT_SEED
-    from needlesim.evaluation.problems import draw_starts
     from needlesim.planners import make_planner
-    from needlesim.scene import Scene
 
     torch.set_num_threads(1)
     seed = DEFAULT_SEED if args.seed is None else args.seed
-    paths = [str(p) for p in cohort_scene_paths("test", limit=args.scene_limit)]
-    scenes = {p: Scene.load(p) for p in tqdm(paths, desc="loading scenes", unit="scene")}
-    starts = draw_starts(paths, args.starts_per_scene, seed, load=lambda p: scenes[p])
-    problems = [(scenes[path], [np.array(r[["x", "y", "z"]], dtype=float) for _, r in group.iterrows()], None)
-                for path, group in starts.groupby("scene_path", sort=False)]
+    problems = fixed_start_problems("test", args.starts_per_scene, seed, limit=args.scene_limit)
     total = sum(len(s) for _, s, _ in problems)
     options = {"model_path": args.model} if args.model else {}
     planner = make_planner(args.algo, **options)

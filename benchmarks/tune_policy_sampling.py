@@ -37,22 +37,15 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--starts-per-scene >= 1, --samples >= 2 and every temperature > 0 are required")
 
     import torch
-    from tqdm.auto import tqdm
+    from bench_policy import fixed_start_problems
 
-    from needlesim.anatomy.cohort import cohort_scene_paths
     from needlesim.cli.evaluate import DEFAULT_SEED
     from needlesim.evaluation.metrics import MetricsConfig, beyond_entry_clearance
-    from needlesim.evaluation.problems import draw_starts
     from needlesim.planners import make_planner
-    from needlesim.scene import Scene
 
     torch.set_num_threads(1)
     seed = DEFAULT_SEED if args.seed is None else args.seed
-    paths = [str(p) for p in cohort_scene_paths("train")]
-    scenes = {p: Scene.load(p) for p in tqdm(paths, desc="loading train scenes", unit="scene")}
-    starts = draw_starts(paths, args.starts_per_scene, seed, load=lambda p: scenes[p])
-    problems = [(scenes[path], [np.array(r[["x", "y", "z"]], dtype=float) for _, r in group.iterrows()], None)
-                for path, group in starts.groupby("scene_path", sort=False)]
+    problems = fixed_start_problems("train", args.starts_per_scene, seed)
     options = {k: v for k, v in (("model_path", args.model), ("config_path", args.config)) if v is not None}
     metrics = MetricsConfig()
 
@@ -67,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         clearance = [beyond_entry_clearance(scene, p, p.dense_points(metrics.points_per_step), metrics) for scene, p in solved]
         return len(solved), len(rolled), float(np.nanmean(clearance)) if clearance else float("nan"), wall
 
-    print(f"{args.algo} on the train split: {len(paths)} scenes x {args.starts_per_scene} starts (seed {seed}); "
+    print(f"{args.algo} on the train split: {len(problems)} scenes x {args.starts_per_scene} starts (seed {seed}); "
           f"model {options.get('model_path', 'shipped')}")
     print("\n| planner | samples | temperature | solved / open | rate | mean clearance beyond 3 mm (solved) | batched call |")
     print("|---|---:|---:|---:|---:|---:|---:|")
