@@ -278,12 +278,13 @@ def run_evaluate(args: argparse.Namespace) -> int:
     out = check_output_dir(args.out, "--out")
     if args.workers is not None and args.workers < 0:
         raise ValueError(f"--workers must be >= 0, got {args.workers}")
-    results_file = "entry.csv" if getattr(args, "protocol", "paper") == "entry" else "plans.csv"
+    entry_protocol = getattr(args, "protocol", "paper") == "entry"
+    results_file = "entry.csv" if entry_protocol else "plans.csv"
     if args.report_only and not (out / results_file).is_file():
         raise ValueError(f"--report-only: {out} holds no {results_file} to report on")
     info = provenance(args, command_line(args))
     names = list(args.planners or DEFAULT_PLANNERS)
-    if getattr(args, "protocol", "paper") == "entry":
+    if entry_protocol:
         return _run_entry(args, out, info, names)
     if not args.report_only:
         quick = QUICK if args.quick else {}
