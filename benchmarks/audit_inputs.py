@@ -86,7 +86,7 @@ def cli(argv: list[str]) -> int:
 
 
 def training_cli(argv: list[str]) -> int:
-    from training import sac
+    from needlesim.training import sac
 
     err = io.StringIO()
     with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
@@ -516,7 +516,7 @@ def _(work: Path) -> None:
 def _(work: Path) -> None:
     import shutil
 
-    from training.callbacks import checkpoint_sets
+    from needlesim.training.callbacks import checkpoint_sets
 
     out = work / "run-resume"
     training_cli(["--scenes", str(toy_path(work)), "--no-eval", "--timesteps", "100", "--n-envs", "1",
@@ -586,7 +586,7 @@ def _(work: Path) -> None:
 
 @case("answers", "model.zip without its policy weights")
 def _(work: Path) -> None:
-    from needlesim.policies import check_model_file
+    from needlesim.models import check_model_file
 
     with zipfile.ZipFile(REPO / "models" / "sac" / "model.zip") as source, zipfile.ZipFile(work / "noweights.zip", "w") as out:
         for name in source.namelist():
@@ -656,7 +656,7 @@ def _(work: Path) -> None:
 
 @case("configs", "training config: invalid YAML")
 def _(work: Path) -> None:
-    from training.config import load_config
+    from needlesim.training.config import load_config
 
     (work / "bad.yaml").write_text("a: [1, 2\n")
     load_config("sac", work / "bad.yaml")
@@ -664,7 +664,7 @@ def _(work: Path) -> None:
 
 @case("configs", "training config: unknown key")
 def _(work: Path) -> None:
-    from training.config import load_config
+    from needlesim.training.config import load_config
 
     (work / "unknown.yaml").write_text("NeedleSteering-v0:\n  bogus: 1\n")
     load_config("sac", work / "unknown.yaml")
@@ -672,7 +672,7 @@ def _(work: Path) -> None:
 
 @case("configs", "training --set n_timesteps=-5")
 def _(work: Path) -> None:
-    from training.config import load_config
+    from needlesim.training.config import load_config
 
     load_config("sac", overrides=["n_timesteps=-5"])
 

@@ -5,7 +5,7 @@ Usage::
     python benchmarks/bench_training.py                    # first cohort train scene, 'goal' observations
     python benchmarks/bench_training.py --scenes a.npz --observation paper --steps 2000 --json out.json
 
-Every algorithm uses its paper config (training/configs/<algo>.yaml) with the given --n-envs; the
+Every algorithm uses its paper config (needlesim/training/configs/<algo>.yaml) with the given --n-envs; the
 measured window starts after SB3's warm-up (learning_starts) so it times steady-state training.
 """
 
@@ -23,9 +23,9 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from training.config import ALGORITHMS, load_config  # noqa: E402
-from training.core import build_model  # noqa: E402
-from training.envs import make_vec_env, resolve_scene_paths  # noqa: E402
+from needlesim.training.config import ALGORITHMS, load_config  # noqa: E402
+from needlesim.training.core import build_model  # noqa: E402
+from needlesim.training.envs import make_vec_env, resolve_scene_paths  # noqa: E402
 
 
 def raw_env_rate(config, scenes, steps: int, seed: int) -> float:

@@ -198,13 +198,13 @@ class Training(Target):
 
     def needs_resume(self, out: Path) -> bool:
         """A run killed while exiting after its summary is complete; ``--resume`` would refuse it."""
-        from training.core import run_completed
+        from needlesim.training.core import run_completed
 
         return not run_completed(out)
 
     def check(self, out: Path, reference: Path) -> str:
-        from training.callbacks import newest_complete
-        from training.loading import load_model
+        from needlesim.training.callbacks import newest_complete
+        from needlesim.training.loading import load_model
 
         summary = json.loads((out / "summary.json").read_text())
         if summary.get("timesteps") != self.steps or summary.get("status") != "completed":

@@ -61,7 +61,7 @@ def load_policy(model: str | os.PathLike[str], scenes: Any = None, *, device: st
         action, _ = model.predict(env.reset(seed=0)[0], deterministic=True)
     """
     # lazy: loads torch, stable-baselines3; needed only when this runs
-    from needlesim.policies import load_policy as _load_policy
+    from needlesim.models import load_policy as _load_policy
 
     return _load_policy(model, scenes, device=device, render_mode=render_mode)
 

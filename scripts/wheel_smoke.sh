@@ -32,7 +32,7 @@ import sys, zipfile
 names = zipfile.ZipFile(sys.argv[1]).namelist()
 need = ["needlesim/data/scenes/cohort.json", "needlesim/data/scenes/default/default.npz",
         "needlesim/data/scenes/template/mni152_2009a_compact.npz", "needlesim/data/models/sac/model.zip",
-        "needlesim/data/models/sac/config.yaml", "training/configs/sac.yaml"]
+        "needlesim/data/models/sac/config.yaml", "needlesim/training/configs/sac.yaml"]
 missing = [n for n in need if n not in names]
 assert not missing, f"wheel lacks {missing}"
 assert any(n.endswith(".dist-info/licenses/LICENSE") for n in names), "wheel lacks LICENSE"

@@ -146,9 +146,9 @@ def test_fuzz_nifti_and_mgz_headers(tmp_path: Path, monkeypatch: pytest.MonkeyPa
 
 # ---------------------------------------------------------------- YAML configs
 def test_fuzz_training_yaml_configs(tmp_path: Path) -> None:
-    from training.config import ConfigError, load_config
+    from needlesim.training.config import ConfigError, load_config
 
-    shipped = yaml.safe_load((REPO / "training" / "configs" / "sac.yaml").read_text())
+    shipped = yaml.safe_load((REPO / "needlesim" / "training" / "configs" / "sac.yaml").read_text())
     path = tmp_path / "config.yml"
 
     @FUZZ
@@ -197,7 +197,7 @@ def test_fuzz_run_config_beside_a_model(tmp_path: Path) -> None:
 
 # ---------------------------------------------------------------- model zips
 def test_fuzz_model_zips(tmp_path: Path) -> None:
-    from needlesim.policies import check_model_file, load_model
+    from needlesim.models import check_model_file, load_model
 
     original = (models_dir() / "sac" / "model.zip").read_bytes()
     with zipfile.ZipFile(models_dir() / "sac" / "model.zip") as archive:

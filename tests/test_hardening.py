@@ -201,7 +201,7 @@ def test_prepare_cohort_limit_zero_is_an_error(capsys: pytest.CaptureFixture[str
 
 
 def test_training_bad_device_leaves_no_run_folder(toy_path: Path, tmp_path: Path) -> None:
-    from training import sac
+    from needlesim.training import sac
 
     out = tmp_path / "run"
     with pytest.raises(SystemExit):
@@ -295,7 +295,7 @@ def test_killed_writers_temporaries_are_removed_by_the_next_write(tmp_path: Path
 
 # ---------------------------------------------------------------- checkpoints as sets
 def test_resume_takes_the_newest_complete_checkpoint(tmp_path: Path) -> None:
-    from training.callbacks import checkpoint_sets, newest_complete, remove_unfinished_sets
+    from needlesim.training.callbacks import checkpoint_sets, newest_complete, remove_unfinished_sets
 
     folder = tmp_path / "checkpoints"
     complete = folder / "step_100"

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("needlesim", "training")
+PACKAGES = ("needlesim", "training")  # training: the checkout shortcuts (python -m training.sac)
 
 
 def read_layers() -> list[list[str]]:
@@ -105,7 +105,7 @@ def layer_of(module: str, layers: list[list[str]]) -> int | None:
     return None if best is None else best[1]
 
 
-FACADES = {("needlesim", "needlesim.policies")}
+FACADES = {("needlesim", "needlesim.models")}
 """Declared lazy re-exports (docs/contracts.md): ``needlesim.load_policy`` imports the policy
 loader inside the function, for users; no module below the root calls it."""
 

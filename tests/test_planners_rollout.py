@@ -37,7 +37,7 @@ def _save(model, config: EnvConfig, folder: Path, algo: str) -> Path:
 def ppo_model(tmp_path_factory: pytest.TempPathFactory, scene: Scene) -> Path:
     from stable_baselines3 import PPO
 
-    from training.policies import PaperActorCriticPolicy
+    from needlesim.networks import PaperActorCriticPolicy
 
     config = EnvConfig(observation="sensing", action_mode="increment")
     env = NeedleSteeringEnv(scenes=[scene], config=config)

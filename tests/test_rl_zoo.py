@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 import needlesim
-from training.config import CONFIG_DIR, load_config
+from needlesim.training.config import CONFIG_DIR, load_config
 
 pytest.importorskip("rl_zoo3", reason="RL Zoo is the 'zoo' extra (pip install needlesim[zoo]); make test installs it")
 
@@ -23,7 +23,7 @@ ZOO_KEYS = {  # what rl_zoo3 2.9's ExperimentManager consumes or passes to the S
 
 @pytest.mark.parametrize("algo", ["sac", "ppo", "ddpg"])
 def test_every_key_is_a_zoo_key_or_a_constructor_argument(algo):
-    from training.config import constructor_keys
+    from needlesim.training.config import constructor_keys
 
     (env_id, mapping), = yaml.safe_load((CONFIG_DIR / f"{algo}.yaml").read_text()).items()
     assert env_id == needlesim.ENV_ID

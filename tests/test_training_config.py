@@ -6,8 +6,8 @@ import pytest
 import torch
 from torch import nn
 
-from training.config import CONFIG_DIR, ConfigError, apply_overrides, load_config, parse_override
-from training.policies import PaperActorCriticPolicy
+from needlesim.training.config import CONFIG_DIR, ConfigError, apply_overrides, load_config, parse_override
+from needlesim.networks import PaperActorCriticPolicy
 
 
 def test_sac_config_is_the_papers() -> None:
@@ -111,11 +111,11 @@ def test_bad_options_are_named(algo: str, override: str, message: str) -> None:
 
 
 def test_zoo_string_forms_read_as_plain_values() -> None:
-    from training.config import from_zoo
+    from needlesim.training.config import from_zoo
 
     out = from_zoo({"policy_kwargs": "dict(net_arch=[64, 64], activation_fn=th.nn.Tanh)",
                     "normalize": "{'norm_obs': False, 'norm_reward': True}",
-                    "policy": "training.policies.PaperMlpPolicy"})
+                    "policy": "needlesim.networks.PaperMlpPolicy"})
     assert out == {"policy_kwargs": {"net_arch": [64, 64], "activation_fn": "tanh"},
                    "normalize": {"norm_obs": False, "norm_reward": True}, "policy": "PaperMlpPolicy"}
 
@@ -146,7 +146,7 @@ def test_ppo_vector_config_keeps_the_papers_networks_and_starts_with_a_narrow_ga
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
 
-    from training.core import sb3_policy_kwargs
+    from needlesim.training.core import sb3_policy_kwargs
 
     model = PPO(PaperActorCriticPolicy, make_vec_env("Pendulum-v1", n_envs=1), policy_kwargs=sb3_policy_kwargs(vec),
                 device="cpu")

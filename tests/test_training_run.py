@@ -16,11 +16,11 @@ import pytest
 import yaml
 
 from needlesim.synthetic import toy_scene
-from training import ddpg, ppo, sac
-from training.callbacks import checkpoint_path, list_checkpoints, replay_buffer_path
-from training.config import load_config
-from training.envs import make_env
-from training.loading import SpaceMismatchError, load_model
+from needlesim.training import ddpg, ppo, sac
+from needlesim.training.callbacks import checkpoint_path, list_checkpoints, replay_buffer_path
+from needlesim.training.config import load_config
+from needlesim.training.envs import make_env
+from needlesim.training.loading import SpaceMismatchError, load_model
 
 REPO = Path(__file__).resolve().parents[1]
 MAINS = {"sac": sac.main, "ppo": ppo.main, "ddpg": ddpg.main}
@@ -176,7 +176,7 @@ def test_ctrl_c_saves_a_checkpoint_and_exits_cleanly(scenes: dict[str, Path], tm
 
 def test_evaluate_command_on_a_saved_model(sac_run: Path, scenes: dict[str, Path], tmp_path: Path,
                                            capsys: pytest.CaptureFixture[str]) -> None:
-    from training import evaluate
+    from needlesim.training import evaluate
 
     out = tmp_path / "eval.json"
     assert evaluate.main([str(sac_run), "--eval-scenes", str(scenes["test"]), "--eval-starts", "2",
@@ -189,7 +189,7 @@ def test_evaluate_command_on_a_saved_model(sac_run: Path, scenes: dict[str, Path
 
 
 def test_load_model_dir_builds_the_matching_env(sac_run: Path, scenes: dict[str, Path]) -> None:
-    from training.loading import load_model_dir
+    from needlesim.training.loading import load_model_dir
 
     model, env = load_model_dir(sac_run, [scenes["test"]])
     obs, _ = env.reset(seed=1)

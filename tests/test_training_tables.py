@@ -1,4 +1,4 @@
-"""training.curves (mean and band over seeds) and training.run_table on small generated run folders."""
+"""needlesim.training.curves (mean and band over seeds) and needlesim.training.run_table on small generated run folders."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import json
 import pandas as pd
 import pytest
 
-from training import curves, run_table
+from needlesim.training import curves, run_table
 
 
 def _run(folder, seed: int, success: float, steps=(1000, 2000, 3000), rates=(0.0, 0.5, 1.0)):

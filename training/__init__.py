@@ -1,7 +1,6 @@
-"""Deep-RL training of needle-steering policies (SAC, PPO, DDPG) with stable-baselines3.
+"""Checkout shortcuts: ``python -m training.sac|ppo|ddpg|evaluate`` run ``needlesim.training.*``.
 
-``python -m training.sac`` / ``training.ppo`` / ``training.ddpg`` share one core
-(:mod:`training.core`); hyperparameters live in ``training/configs/<algo>.yaml``.
-Load trained models with :func:`training.loading.load_model` (trusted files only: SB3 zips
-carry pickled code).
+The training code lives in :mod:`needlesim.training` (the wheel installs no top-level
+``training`` package); these modules exist only in a source checkout so that the design's main
+job, ``python -m training.sac``, keeps working from the project's root.
 """

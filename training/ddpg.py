@@ -1,16 +1,6 @@
-"""``python -m training.ddpg``: train DDPG with the FNPG-NH paper's hyperparameters (see training/configs/ddpg.yaml)."""
+"""``python -m training.ddpg`` in a checkout: runs :mod:`needlesim.training.ddpg` (the installed name)."""
 
-from __future__ import annotations
-
-from collections.abc import Sequence
-
-from training.cli import main as _main
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run the DDPG trainer with command-line arguments ``argv`` (default: sys.argv)."""
-    return _main("ddpg", argv)
-
+import runpy
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    runpy.run_module("needlesim.training.ddpg", run_name="__main__", alter_sys=True)

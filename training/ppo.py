@@ -1,16 +1,6 @@
-"""``python -m training.ppo``: train PPO with the FNPG-NH paper's hyperparameters (see training/configs/ppo.yaml)."""
+"""``python -m training.ppo`` in a checkout: runs :mod:`needlesim.training.ppo` (the installed name)."""
 
-from __future__ import annotations
-
-from collections.abc import Sequence
-
-from training.cli import main as _main
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run the PPO trainer with command-line arguments ``argv`` (default: sys.argv)."""
-    return _main("ppo", argv)
-
+import runpy
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    runpy.run_module("needlesim.training.ppo", run_name="__main__", alter_sys=True)

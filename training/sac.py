@@ -1,16 +1,6 @@
-"""``python -m training.sac``: train SAC with the FNPG-NH paper's hyperparameters (see training/configs/sac.yaml)."""
+"""``python -m training.sac`` in a checkout: runs :mod:`needlesim.training.sac` (the installed name)."""
 
-from __future__ import annotations
-
-from collections.abc import Sequence
-
-from training.cli import main as _main
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run the SAC trainer with command-line arguments ``argv`` (default: sys.argv)."""
-    return _main("sac", argv)
-
+import runpy
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    runpy.run_module("needlesim.training.sac", run_name="__main__", alter_sys=True)

@@ -10,7 +10,7 @@ returns ``env.trajectory_plan()``, validated from scratch like every planner's p
 Model files: the shipped ``needlesim/data/models/<algo>/model.zip`` by default (package data,
 :func:`needlesim.data.model_dir`), or ``model_path=``.
 The model's observation and action spaces are compared with the environment's before it is
-used; every difference is listed in the error (``needlesim.policies.SpaceMismatchError``).
+used; every difference is listed in the error (``needlesim.models.SpaceMismatchError``).
 SB3 ``.zip`` files hold pickled Python objects: load only models you trust.
 
 Timing: ``computation_time`` is the reset plus the rollout (every ``model.predict`` and
@@ -165,7 +165,7 @@ class PolicyPlanner:
                 f"`python -m training.{algo}` or pass model_path="
             )
         # lazy: loads torch, stable-baselines3; needed only when this runs
-        from needlesim.policies import check_model_file
+        from needlesim.models import check_model_file
 
         check_model_file(self.model_path, algo)  # a garbage file fails here, not in every plan
         self.config_path = Path(self.config.config_path) if self.config.config_path else self.model_path.parent / "config.yaml"
@@ -223,11 +223,11 @@ class PolicyPlanner:
         env.get_scene(0)  # per-scene caches, outside the timed rollout
         if self._model is None:
             # Lazy: stable-baselines3 and torch are heavy and needed only once a model loads.
-            from needlesim.policies import load_model
+            from needlesim.models import load_model
 
             self._model = load_model(self.model_path, env=env, algo=self.algo, device=self.config.device)
         else:
-            from needlesim.policies import check_spaces  # lazy: stable-baselines3 / torch
+            from needlesim.models import check_spaces  # lazy: stable-baselines3 / torch
 
             check_spaces(self._model, env, source=f"model {self.model_path}")
         observation, _ = env.reset(options={"scene": 0, "start": start})
@@ -317,12 +317,12 @@ class PolicyPlanner:
             env = NeedleSteeringEnv(scenes=[target_scene], config=self.env_config)
             if self._model is None:
                 # lazy: loads torch, stable-baselines3; needed only when this runs
-                from needlesim.policies import load_model
+                from needlesim.models import load_model
 
                 self._model = load_model(self.model_path, env=env, algo=self.algo, device=self.config.device)
             else:
                 # lazy: loads torch, stable-baselines3; needed only when this runs
-                from needlesim.policies import check_spaces
+                from needlesim.models import check_spaces
 
                 check_spaces(self._model, env, source=f"model {self.model_path}")
             context = env._scene_context(0)

@@ -14,7 +14,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepR
 
 from needlesim.env import EnvConfig, GoalNeedleSteeringEnv, NeedleSteeringEnv
 from needlesim.scene import scene_files
-from training.config import ENV_ID, TrainConfig
+from needlesim.training.config import ENV_ID, TrainConfig
 
 
 def is_needle_env(env_id: str) -> bool:
@@ -88,7 +88,7 @@ class NeedleVecEnv(VecEnv):
     Same-step autoreset as SB3 expects: a finished sub-env's last observation is in its info's
     ``"terminal_observation"``, and ``info["episode"]`` holds ``r``/``l``/``t`` as
     ``Monitor`` writes them; ``is_success``, ``termination`` and ``clearance`` are there for
-    :class:`training.callbacks.NeedleMetricsCallback`.
+    :class:`needlesim.training.callbacks.NeedleMetricsCallback`.
     """
 
     def __init__(self, vector: Any) -> None:

@@ -7,7 +7,7 @@ import pytest
 
 import needlesim
 from needlesim.data import model_dir, models_dir, shipped_models
-from needlesim.policies import policy_dir
+from needlesim.models import policy_dir
 
 LINE = re.compile(r"^import needlesim; model, env = needlesim\.load_policy\(.*$", re.MULTILINE)
 

@@ -1,6 +1,6 @@
 """Table of finished training runs (held-out success, speed) as CSV + Markdown.
 
-    python -m training.run_table /tmp/ppo2_runs/ppo_s0 /tmp/ppo2_runs/ppo_s1 --labels PPO PPO \\
+    python -m needlesim.training.run_table /tmp/ppo2_runs/ppo_s0 /tmp/ppo2_runs/ppo_s1 --labels PPO PPO \\
         --out benchmarks/results/ppo_seeds
 
 Reads each run folder's ``summary.json`` (written by the training core) and writes

@@ -1,7 +1,7 @@
 """The one training core shared by ``training.sac``, ``training.ppo`` and ``training.ddpg``.
 
 ``train(RunOptions)`` builds the vectorised env, the SB3 model (or resumes one from a checkpoint,
-replay buffer included), trains with the callbacks of :mod:`training.callbacks`, saves the final
+replay buffer included), trains with the callbacks of :mod:`needlesim.training.callbacks`, saves the final
 model, evaluates it on held-out scenes beside a random policy, and writes everything into one
 run folder::
 
@@ -44,8 +44,8 @@ from stable_baselines3.common.noise import (
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from needlesim.atomic import remove_stray_temporaries
-from training import envs
-from training.callbacks import (
+from needlesim.training import envs
+from needlesim.training.callbacks import (
     EpisodeStats,
     GracefulInterrupt,
     NeedleMetricsCallback,
@@ -57,8 +57,8 @@ from training.callbacks import (
     save_checkpoint,
     save_model_atomic,
 )
-from training.config import ALGORITHMS, OFF_POLICY, TrainConfig, config_from_mapping
-from training.heldout import (
+from needlesim.training.config import ALGORITHMS, OFF_POLICY, TrainConfig, config_from_mapping
+from needlesim.training.heldout import (
     EVAL_SEED,
     format_table,
     heldout_evaluation,
@@ -66,8 +66,8 @@ from training.heldout import (
     write_json,
     write_text,
 )
-from training.loading import check_spaces, load_model
-from training.policies import CUSTOM_POLICIES, activation_class
+from needlesim.training.loading import check_spaces, load_model
+from needlesim.networks import CUSTOM_POLICIES, activation_class
 
 log = logging.getLogger(__name__)
 

@@ -1,7 +1,7 @@
 """Load a saved stable-baselines3 model and check that it fits an environment.
 
 Model loading lives in needlesim (below the planners, which roll models out); the
-training package re-exports it from :mod:`training.loading`. This module imports
+training package re-exports it from :mod:`needlesim.training.loading`. This module imports
 stable-baselines3 (and torch) at the top: import it only where a model is loaded.
 
 :func:`load_policy` (``needlesim.load_policy``) loads a policy folder together with an
@@ -112,7 +112,7 @@ def algo_of(path: str | Path) -> str:
     except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
         raise ValueError(f"model {str(path)!r} is not a stable-baselines3 model file: {exc}") from exc
     module = str(data.get("policy_class", {}).get("__module__", ""))
-    for key, algo in (("sac", "sac"), ("td3", "ddpg"), ("ddpg", "ddpg"), ("ppo", "ppo"), ("training.policies", "ppo")):
+    for key, algo in (("sac", "sac"), ("td3", "ddpg"), ("ddpg", "ddpg"), ("ppo", "ppo"), ("needlesim.networks", "ppo"), ("training.policies", "ppo")):
         if key in module:
             return algo
     raise ValueError(f"model {str(path)!r}: cannot tell its algorithm (policy module {module!r}); pass algo=")
@@ -128,6 +128,27 @@ INFERENCE_OBJECTS = {
     "replay_buffer_class": None,
     "replay_buffer_kwargs": {},
 }
+
+
+LEGACY_POLICY_MODULES = ("training.policies",)
+"""Where models saved before the training package moved into ``needlesim.training`` (December
+2026) pickled the paper's PPO policy class; loading maps it to :mod:`needlesim.networks`."""
+
+
+def custom_objects(path: str | Path, for_training: bool = False) -> dict[str, Any] | None:
+    """SB3 ``custom_objects`` for loading ``path``: the inference replacements (unless
+    ``for_training``), and the paper's policy class for a model that pickled its old module path."""
+    out: dict[str, Any] = {} if for_training else dict(INFERENCE_OBJECTS)
+    try:
+        with zipfile.ZipFile(path) as zf:
+            module = str(json.loads(zf.read("data")).get("policy_class", {}).get("__module__", ""))
+    except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError, AttributeError, UnicodeDecodeError):
+        module = ""
+    if module in LEGACY_POLICY_MODULES:
+        from needlesim.networks import PaperActorCriticPolicy  # lazy: torch only when loading such a model
+
+        out["policy_class"] = PaperActorCriticPolicy
+    return out or None
 
 
 MODEL_MEMBERS = ("data", "policy.pth")
@@ -160,7 +181,7 @@ def check_model_file(path: str | Path, algo: str | None = None) -> None:
         algo = algo or algo_of(path)
         if algo not in ALGORITHMS:
             raise ValueError(f"unknown algorithm {algo!r}")
-        ALGORITHMS[algo].load(path, device="cpu", custom_objects=INFERENCE_OBJECTS)
+        ALGORITHMS[algo].load(path, device="cpu", custom_objects=custom_objects(path))
     except (ValueError, OSError, KeyError, EOFError, zipfile.BadZipFile, json.JSONDecodeError,
             UnicodeDecodeError) as exc:
         raise ValueError(f"model {str(path)!r} is not a stable-baselines3 model file: {exc}") from None
@@ -172,7 +193,7 @@ def check_model_file(path: str | Path, algo: str | None = None) -> None:
 
 def saved_spaces(path: str | Path) -> tuple[gym.Space, gym.Space]:
     """(observation space, action space) stored in a model file, without building the model."""
-    data, _, _ = load_from_zip_file(path, custom_objects=INFERENCE_OBJECTS, device="cpu")
+    data, _, _ = load_from_zip_file(path, custom_objects=custom_objects(path), device="cpu")
     if data is None or "observation_space" not in data or "action_space" not in data:
         raise ValueError(f"model {str(path)!r} holds no observation/action spaces")
     if not isinstance(data["observation_space"], gym.Space) or not isinstance(data["action_space"], gym.Space):
@@ -200,9 +221,9 @@ def load_model(path: str | Path, env: gym.Env | Any | None = None, algo: str | N
         diffs += space_differences(act_space, env.action_space, "action space")
         if diffs:
             raise SpaceMismatchError(_mismatch_message(f"model {path}", diffs))
-    custom = None if for_training else INFERENCE_OBJECTS
     try:
-        return ALGORITHMS[algo].load(path, env=env, device=device, custom_objects=custom)
+        return ALGORITHMS[algo].load(path, env=env, device=device,
+                                     custom_objects=custom_objects(path, for_training))
     except AssertionError as exc:  # SB3 asserts an env for HerReplayBuffer
         raise ValueError(f"model {path}: {exc} (pass env= to continue training a HER model)") from exc
 

@@ -1,6 +1,6 @@
 """Load a saved SB3 model and check that it fits an environment.
 
-The loading itself lives in :mod:`needlesim.policies` (below the planners, which roll
+The loading itself lives in :mod:`needlesim.models` (below the planners, which roll
 models out); this module re-exports it and adds :func:`load_model_dir`, which rebuilds a
 run's training environment.
 
@@ -18,7 +18,7 @@ import gymnasium as gym
 import yaml
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from needlesim.policies import (
+from needlesim.models import (
     INFERENCE_OBJECTS,
     SpaceMismatchError,
     algo_of,
@@ -28,8 +28,8 @@ from needlesim.policies import (
     saved_spaces,
     space_differences,
 )
-from training.config import config_from_mapping
-from training.envs import make_env
+from needlesim.training.config import config_from_mapping
+from needlesim.training.envs import make_env
 
 __all__ = [
     "INFERENCE_OBJECTS",

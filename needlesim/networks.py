@@ -114,4 +114,4 @@ class PaperActorCriticPolicy(ActorCriticPolicy):
 CUSTOM_POLICIES: dict[str, type[ActorCriticPolicy]] = {"PaperMlpPolicy": PaperActorCriticPolicy}
 
 PaperMlpPolicy = PaperActorCriticPolicy
-"""The name the configs use (``policy: training.policies.PaperMlpPolicy``, importable by RL Zoo)."""
+"""The name the configs use (``policy: needlesim.networks.PaperMlpPolicy``, importable by RL Zoo)."""

@@ -1,4 +1,4 @@
-"""``python -m training.export RUN_DIR DEST``: copy a finished run's model and its records to ``DEST``.
+"""``python -m needlesim.training.export RUN_DIR DEST``: copy a finished run's model and its records to ``DEST``.
 
 Used to ship trained policies in ``models/<algo>/``: ``model.zip``, ``config.yaml`` (hyperparameters,
 env config, observation mode, seed, scenes), ``summary.json`` (seed, timesteps, wall time, held-out
@@ -17,7 +17,7 @@ from pathlib import Path
 import yaml
 
 from needlesim.atomic import atomic_output
-from training.heldout import format_table, write_text
+from needlesim.training.heldout import format_table, write_text
 
 FILES = ("model.zip", "config.yaml", "summary.json", "evaluation.json", "evaluation.md")
 
@@ -55,7 +55,7 @@ def readme(run: Path, command: str | None = None) -> str:
         f"shared with other jobs.",
         "",
         *load_lines(algo),
-        f"Evaluate it again: `python -m training.evaluate needlesim/data/models/{algo}`.",
+        f"Evaluate it again: `python -m needlesim.training.evaluate needlesim/data/models/{algo}`.",
         "",
         "`config.yaml` holds the hyperparameters, the env config (observation mode) and the scenes;",
         "`summary.json` the training log summary; `evaluation.json` every held-out episode.",
@@ -89,7 +89,7 @@ def export(run: Path, dest: Path, command: str | None = None) -> Path:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry point."""
-    p = argparse.ArgumentParser(prog="python -m training.export", description=__doc__)
+    p = argparse.ArgumentParser(prog="python -m needlesim.training.export", description=__doc__)
     p.add_argument("run", type=Path, help="finished run folder")
     p.add_argument("dest", type=Path, help="destination folder, e.g. needlesim/data/models/sac")
     p.add_argument("--command", default=None, help="command line to show in README.md (default: the run's)")

@@ -30,7 +30,7 @@
 #   (25 % vs 63 % after 150k steps; ablation in docs/training.md).
 needlesim/NeedleSteering-v0:
   # --- paper hyperparameters (as training/configs/ppo.yaml) ---
-  policy: training.policies.PaperMlpPolicy
+  policy: needlesim.networks.PaperMlpPolicy
   gamma: 0.99
   gae_lambda: 0.95
   clip_range: 0.2

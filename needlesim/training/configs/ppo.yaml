@@ -12,14 +12,14 @@
 #
 # SB3's MlpPolicy applies ONE activation to every hidden layer, so "ReLU then Tanh" (actor) and
 # "ReLU then linear" (critic) cannot be written with it. We use the small custom policy
-# training.policies.PaperActorCriticPolicy ("PaperMlpPolicy"), whose separate actor and critic
+# needlesim.networks.PaperActorCriticPolicy ("PaperMlpPolicy"), whose separate actor and critic
 # MLPs take one activation per hidden layer: actor 64-ReLU-64-Tanh, critic 64-ReLU-64-linear.
 # The Gaussian mean and the value head after them are linear, as in every SB3 PPO policy; actions
 # are clipped to the action bounds. Values the paper does not state keep the SB3 defaults
 # (n_steps 2048 per env, n_epochs 10, ent_coef 0, vf_coef 0.5, max_grad_norm 0.5).
 needlesim/NeedleSteering-v0:
   # --- paper hyperparameters (asserted by tests/test_training_config.py) ---
-  policy: training.policies.PaperMlpPolicy  # a dotted class path, as the Zoo imports it
+  policy: needlesim.networks.PaperMlpPolicy  # a dotted class path, as the Zoo imports it
   learning_rate: 3.0e-4
   batch_size: 64
   gamma: 0.99

@@ -12,10 +12,10 @@ from pathlib import Path
 import torch
 
 from needlesim.atomic import check_output_dir
-from training.config import ALGORITHMS, OFF_POLICY, ConfigError, default_config_path, load_config
-from training.core import EXIT_INTERRUPTED, RunOptions, options_from_run, train
+from needlesim.training.config import ALGORITHMS, OFF_POLICY, ConfigError, default_config_path, load_config
+from needlesim.training.core import EXIT_INTERRUPTED, RunOptions, options_from_run, train
 from needlesim.commandline import apply_common_options, common_options, run_cli
-from training.envs import env_config, is_needle_env, resolve_scene_paths
+from needlesim.training.envs import env_config, is_needle_env, resolve_scene_paths
 
 log = logging.getLogger(__name__)
 

@@ -1,7 +1,7 @@
 """Learning curves of training runs as one PNG (docs/training.md).
 
-    python -m training.curves runs/ppo_vec_s0 runs/sac_sensing_s0 --out docs/images/curves.png
-    python -m training.curves runs/ppo_s0 runs/ppo_s1 runs/ppo_s2 --labels PPO PPO PPO --out curves.png
+    python -m needlesim.training.curves runs/ppo_vec_s0 runs/sac_sensing_s0 --out docs/images/curves.png
+    python -m needlesim.training.curves runs/ppo_s0 runs/ppo_s1 runs/ppo_s2 --labels PPO PPO PPO --out curves.png
 
 Reads every ``progress_*.csv`` of each run folder (written by the training core) and plots
 the training success and collision rates (last 100 episodes) against environment steps,

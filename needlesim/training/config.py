@@ -16,7 +16,7 @@ Keys are either run settings (:data:`RUN_KEYS`) or keyword arguments of the stab
 algorithm's constructor; anything else is rejected with the list of valid keys. The Zoo's string
 forms are read without ``eval``: ``policy_kwargs`` as a ``dict(...)`` expression of literals and
 ``nn.<Activation>`` names, ``normalize`` as a dict literal, ``policy`` as a dotted class path of
-:mod:`training.policies`. ``normalize`` has the Zoo's meaning: ``true`` is VecNormalize's
+:mod:`needlesim.networks`. ``normalize`` has the Zoo's meaning: ``true`` is VecNormalize's
 defaults (observations *and* rewards), which needlesim refuses (see :func:`_normalize`).
 ``--set key=value`` overrides any key (dotted keys reach nested mappings, e.g.
 ``policy_kwargs.net_arch=[64,64]``).
@@ -33,8 +33,8 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from needlesim.policies import ALGORITHMS
-from training.policies import ACTIVATIONS, CUSTOM_POLICIES
+from needlesim.models import ALGORITHMS
+from needlesim.networks import ACTIVATIONS, CUSTOM_POLICIES
 
 OFF_POLICY = frozenset({"sac", "ddpg"})
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
@@ -82,7 +82,7 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """One algorithm's full training configuration (see ``training/configs/<algo>.yaml``).
+    """One algorithm's full training configuration (see ``needlesim/training/configs/<algo>.yaml``).
 
     ``hyperparams`` are passed verbatim to the SB3 constructor; the other fields are run settings.
     """
@@ -133,7 +133,7 @@ def default_config_path(algo: str) -> Path:
 def _zoo_dict_call(text: str, name: str) -> dict[str, Any]:
     """``"dict(a=1, f=nn.ReLU)"`` (the Zoo's ``policy_kwargs`` string) as a plain mapping, read with
     :mod:`ast` (no ``eval``): literal values, and ``nn.X`` / ``th.nn.X`` activations as their
-    :data:`~training.policies.ACTIVATIONS` name."""
+    :data:`~needlesim.networks.ACTIVATIONS` name."""
     try:
         node = ast.parse(text.strip(), mode="eval").body
     except SyntaxError as exc:
@@ -169,7 +169,7 @@ def from_zoo(mapping: Mapping[str, Any]) -> dict[str, Any]:
         except (ValueError, SyntaxError):
             raise ConfigError(f"option 'normalize': cannot read {out['normalize']!r} as a dict literal") from None
     policy = out.get("policy")
-    if isinstance(policy, str) and policy.startswith("training.policies."):
+    if isinstance(policy, str) and policy.startswith(("needlesim.networks.", "training.policies.")):
         out["policy"] = policy.rsplit(".", 1)[1]
     return out
 

@@ -1,0 +1,16 @@
+"""``python -m training.ddpg``: train DDPG with the FNPG-NH paper's hyperparameters (see needlesim/training/configs/ddpg.yaml)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from needlesim.training.cli import main as _main
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the DDPG trainer with command-line arguments ``argv`` (default: sys.argv)."""
+    return _main("ddpg", argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
