@@ -24,7 +24,7 @@ $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PIP) install --upgrade pip
 	$(PIP) install "torch==$(TORCH_VERSION)"
-	$(PIP) install -e ".[dev,ray,templates,zoo]"
+	$(PIP) install -e ".[all,dev]"
 	touch $@
 
 venv: $(VENV)/.installed
@@ -53,7 +53,7 @@ $(OTHER_VENV)/.installed: pyproject.toml
 	$(OTHER_PYTHON) -m venv $(OTHER_VENV)
 	$(OTHER_VENV)/bin/python -m pip install --upgrade pip
 	$(OTHER_VENV)/bin/python -m pip install "torch==$(TORCH_VERSION)"
-	$(OTHER_VENV)/bin/python -m pip install -e ".[dev,ray,templates,zoo]"
+	$(OTHER_VENV)/bin/python -m pip install -e ".[all,dev]"
 	# The CUDA build brings triton (GPU kernels for torch.compile), whose import segfaults here
 	# without a GPU (seen in SB3's Adam set-up on Python 3.12); torch runs without it.
 	$(OTHER_VENV)/bin/python -m pip uninstall -y triton

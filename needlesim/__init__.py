@@ -20,6 +20,7 @@ from typing import Any
 
 import gymnasium
 
+from needlesim.extras import requires_extra
 from needlesim.task import PAPER_TASK
 
 __version__ = "0.1.0"
@@ -60,8 +61,9 @@ def load_policy(model: str | os.PathLike[str], scenes: Any = None, *, device: st
         model, env = needlesim.load_policy("sac")
         action, _ = model.predict(env.reset(seed=0)[0], deterministic=True)
     """
-    # lazy: loads torch, stable-baselines3; needed only when this runs
-    from needlesim.models import load_policy as _load_policy
+    # lazy: loads torch, stable-baselines3 (the 'train' extra); needed only when this runs
+    with requires_extra(f"load_policy({str(model)!r})"):
+        from needlesim.models import load_policy as _load_policy
 
     return _load_policy(model, scenes, device=device, render_mode=render_mode)
 

@@ -9,6 +9,7 @@ take the options of :func:`common_options` (an argparse *parent* parser):
 - ``-q`` / ``--quiet``: warnings and errors only, and no progress bars (``-qq``: errors only).
   ``--quiet`` is also the old spelling of the progress switch, so it keeps turning bars off;
 - ``--no-progress``: no progress bars, messages unchanged (the one spelling of the switch).
+  Bars are drawn only when stderr is a terminal: a log file or a pipe gets the messages alone.
 
 Modules log through ``logging.getLogger(__name__)``; :func:`configure_logging` sends the
 ``needlesim`` and ``training`` loggers to stderr (results stay on stdout, so
@@ -19,12 +20,16 @@ Modules log through ``logging.getLogger(__name__)``; :func:`configure_logging` s
 from __future__ import annotations
 
 import argparse
+import difflib
 import logging
 import os
 import sys
-from typing import Callable
+from typing import Callable, Sequence
 
-__all__ = ["LOGGERS", "apply_common_options", "common_options", "configure_logging", "run_cli", "show_progress"]
+from needlesim.extras import missing_extra_message
+
+__all__ = ["LOGGERS", "apply_common_options", "choice_of", "common_options", "configure_logging", "did_you_mean",
+           "run_cli", "show_progress"]
 
 LOGGERS = ("needlesim", "training")
 """Loggers the command line configures (every module logs below one of them)."""
@@ -79,12 +84,21 @@ def configure_logging(verbosity: int) -> None:
 
 
 def apply_common_options(args: argparse.Namespace) -> argparse.Namespace:
-    """Configure logging from ``args.verbose``/``args.quiet`` and fold ``--quiet`` into
-    ``args.no_progress`` (so a handler only reads ``args.no_progress``)."""
+    """Configure logging from ``args.verbose``/``args.quiet`` and fold ``--quiet``, and a stderr
+    that is no terminal, into ``args.no_progress`` (so a handler only reads ``args.no_progress``)."""
     verbose, quiet = getattr(args, "verbose", 0), getattr(args, "quiet", 0)
     configure_logging(verbose - quiet)
-    args.no_progress = bool(getattr(args, "no_progress", False) or quiet)
+    # Bars redraw with \r: on a log file or a pipe they are noise, so only a terminal gets them.
+    args.no_progress = bool(getattr(args, "no_progress", False) or quiet or not stderr_is_terminal())
     return args
+
+
+def stderr_is_terminal() -> bool:
+    """Whether stderr (where bars and messages go) is a terminal."""
+    try:
+        return sys.stderr.isatty()
+    except (AttributeError, ValueError):  # replaced or closed stream
+        return False
 
 
 def show_progress(args: argparse.Namespace) -> bool:
@@ -92,12 +106,40 @@ def show_progress(args: argparse.Namespace) -> bool:
     return not (getattr(args, "no_progress", False) or getattr(args, "quiet", 0))
 
 
+def did_you_mean(name: str, choices: Sequence[str]) -> str:
+    """``"; did you mean 'rrt'?"`` for the choice closest to a mistyped ``name`` (difflib), or ``""``."""
+    guess = difflib.get_close_matches(str(name).lower(), list(choices), n=1, cutoff=0.5)
+    return f"; did you mean {guess[0]!r}?" if guess else ""
+
+
+def choice_of(choices: Sequence[str], what: str) -> Callable[[str], str]:
+    """An argparse ``type=`` for a name out of ``choices`` (use with ``choices=`` too): a
+    mistyped name is refused with the closest choice suggested
+    (``argument --planner: unknown planner 'rtt'; did you mean 'rrt'?``)."""
+
+    def parse(text: str) -> str:
+        if text.lower() in choices:
+            return text.lower()
+        raise argparse.ArgumentTypeError(f"unknown {what} {text!r}{did_you_mean(text, choices)} "
+                                         f"(choose from {', '.join(choices)})")
+
+    parse.__name__ = what  # argparse names the type in its own messages
+    return parse
+
+
 def run_cli(main: Callable[[], int]) -> int:
-    """Run ``main`` and flush stdout; a closed pipe gives exit code 141 and no traceback."""
+    """Run ``main`` and flush stdout; a closed pipe gives exit code 141 and no traceback, a
+    missing optional extra one ``error:`` line naming it (:mod:`needlesim.extras`) and exit 2."""
     try:
         code = main()
         sys.stdout.flush()
         return code
+    except ModuleNotFoundError as error:
+        message = missing_extra_message(error, "this command")
+        if message is None:
+            raise
+        print(f"error: {message}", file=sys.stderr)
+        return 2
     except BrokenPipeError:
         # Python flushes stdout again at exit: point it at /dev/null so that flush is silent.
         try:

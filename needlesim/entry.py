@@ -32,11 +32,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from needlesim.labels import SAFE
+from needlesim.reachability import cached_solvability, reachable_mask
 from needlesim.scene import Scene
+from needlesim.task import PAPER_TASK
 
-__all__ = ["SIDES", "StartRegion", "sample_start_points", "surface_source"]
+__all__ = ["SIDES", "START_LANDMARK", "StartRegion", "open_start", "sample_start_points", "scene_start", "surface_source"]
 
 SIDES = ("either", "left", "right", "tumor")
+
+START_LANDMARK = "start"
+"""A scene's default start point (mm), where it has one: the shipped default scene holds a
+start the needle can reach the target from (scripts/make_default_scene.py)."""
 
 _MAX_ROUNDS = 1000
 
@@ -354,3 +360,32 @@ def sample_start_points(
 ) -> np.ndarray:
     """``n`` start points (n, 3) mm from the paper's start region of ``scene`` (III-B4)."""
     return StartRegion.from_scene(scene, side).sample(rng, n)
+
+
+def open_start(scene: Scene, target: np.ndarray | None = None, *, seed: int = 0, draws: int = 200,
+               side: str = "either") -> np.ndarray:
+    """(3,) mm: the first of ``draws`` start points drawn from the start region with ``seed``
+    that the solvability oracle (:func:`needlesim.reachability.cached_solvability`, paper task)
+    does not prove unsolvable; ``target`` defaults to the scene's ``"target"`` landmark.
+
+    Raises:
+        ValueError: if every drawn start is proved unsolvable.
+    """
+    points = sample_start_points(scene, draws, np.random.default_rng(seed), side)
+    centre = np.asarray(scene.landmarks["target"] if target is None else target, dtype=np.float64)
+    task = PAPER_TASK
+    passes = reachable_mask(points, (0.0, 0.0, -1.0), centre, kappa=task.kappa, target_radius=task.target_radius,
+                            max_insertion=task.max_insertion)  # the closed-form tests first: microseconds
+    for point in points[passes]:
+        if cached_solvability(scene, point, centre, target_radius=task.target_radius, kappa=task.kappa,
+                              max_insertion=task.max_insertion).open:
+            return point
+    raise ValueError(f"none of {draws} start points drawn with seed {seed} can reach the target")
+
+
+def scene_start(scene: Scene, target: np.ndarray | None = None, *, seed: int = 0, draws: int = 200) -> np.ndarray:
+    """(3,) mm: the scene's :data:`START_LANDMARK` when it has one and no other ``target`` is
+    asked for, else :func:`open_start`."""
+    if START_LANDMARK in scene.landmarks and target is None:
+        return np.asarray(scene.landmarks[START_LANDMARK], dtype=np.float64)
+    return open_start(scene, target, seed=seed, draws=draws)

@@ -24,6 +24,7 @@ import numpy as np
 import trimesh
 
 from needlesim.atomic import atomic_output
+from needlesim.data import resolve_scene_alias
 from needlesim.cropped_volume import CroppedVolume, CroppedVolumes
 from needlesim.scene_checks import check_scene_arrays, read_scene_arrays, validate_affine
 from needlesim.labels import GOAL, LABEL_IDS, OBSTACLES, STRUCTURES, validate_labels
@@ -39,14 +40,14 @@ SCENE_SUFFIX = ".npz"
 
 
 def scene_files(entry: str | os.PathLike[str]) -> list[Path]:
-    """The scene files an argument names: a ``.npz`` file itself, or a folder's ``*.npz``
-    files sorted by name.
+    """The scene files an argument names: a ``.npz`` file itself, a folder's ``*.npz``
+    files sorted by name, or ``"default"``: the shipped default scene.
 
     Raises:
         FileNotFoundError: if ``entry`` does not exist.
         ValueError: if it is a folder without scene files.
     """
-    path = Path(entry).expanduser()
+    path = resolve_scene_alias(entry)
     if path.is_dir():
         found = sorted(path.glob(f"*{SCENE_SUFFIX}"))
         if not found:
@@ -428,7 +429,8 @@ class Scene:
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> "Scene":
-        """Read a scene written by :meth:`save` (never unpickles anything).
+        """Read a scene written by :meth:`save` (never unpickles anything); ``"default"`` is
+        the shipped default scene (:func:`needlesim.data.resolve_scene_alias`).
 
         Every array is validated first (:mod:`needlesim.scene_checks`): the size each array
         claims, shapes, dtypes, label ids, affine, finite landmarks and vertices, mask bit
@@ -441,7 +443,7 @@ class Scene:
                 file and the array).
             TypeError: if its labels are not integers.
         """
-        path = Path(path)
+        path = resolve_scene_alias(path)
         if not path.is_file():
             raise FileNotFoundError(f"scene file {path} does not exist")
         content = read_scene_arrays(path)

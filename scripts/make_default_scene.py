@@ -7,6 +7,13 @@ It is the cohort's first training subject, prepared by the real pipeline
 mask plus a margin: the same anatomy, landmarks and affine orientation (1 mm RAS), about a
 fifth of the 256^3 voxels, so the clearance grids of the first reset build 5x faster.
 
+It also records a ``"start"`` landmark, the default start of ``needlesim plan`` and
+``needlesim compare`` on this scene: the first start of the paper's region (drawn with
+--start-seed) that the solvability oracle leaves open, that lies at least --min-offset mm
+off the vertical line through the target (so a straight needle misses and the planners have to
+steer: their paths differ), and from which RRT (OMPL, seed 0) and the shipped SAC both reach
+the target.
+
     python scripts/make_default_scene.py            # writes the package's default scene
     python scripts/make_default_scene.py --out S.npz
 """
@@ -18,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from needlesim.entry import START_LANDMARK
 from needlesim.scene import Scene
 
 DEFAULT_OUT = Path(__file__).resolve().parents[1] / "needlesim" / "data" / "scenes" / "default" / "default.npz"
@@ -46,11 +54,36 @@ def crop_to_brain(scene: Scene, margin: int) -> Scene:
     )
 
 
+def reaching_start(scene: Scene, seed: int, draws: int, min_offset: float) -> np.ndarray:
+    """(3,) mm: the start described in the module docstring.
+
+    Raises:
+        RuntimeError: if none of the ``draws`` starts qualifies.
+    """
+    from needlesim.entry import sample_start_points
+    from needlesim.planners import make_planner
+    from needlesim.reachability import cached_solvability
+
+    target = np.asarray(scene.landmarks["target"], dtype=np.float64)
+    planners = [make_planner("rrt", seed=0), make_planner("sac")]
+    for point in sample_start_points(scene, draws, np.random.default_rng(seed)):
+        if np.hypot(*(point[:2] - target[:2])) < min_offset:
+            continue
+        if cached_solvability(scene, point, target).status != "connected":
+            continue
+        if all(planner.plan(scene, point, target).reached_target for planner in planners):
+            return point
+    raise RuntimeError(f"no start of {draws} drawn with seed {seed} qualifies")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--source", type=Path, default=None,
                         help="prepared scene to crop (default: the cohort's first train subject, prepared if needed)")
     parser.add_argument("--margin", type=int, default=3, help="voxels kept around the brain box (default %(default)s)")
+    parser.add_argument("--start-seed", type=int, default=0, help="seed of the start draws (default %(default)s)")
+    parser.add_argument("--min-offset", type=float, default=10.0,
+                        help="least horizontal distance, mm, of the start from the target (default %(default)s)")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="output .npz (default: the package's default scene)")
     args = parser.parse_args()
     source = args.source
@@ -62,6 +95,10 @@ def main() -> None:
     metadata = dict(scene.metadata)
     metadata["default_scene"]["source"] = source.name
     scene.metadata = metadata
+    start = reaching_start(scene, args.start_seed, 200, args.min_offset)
+    scene.landmarks = {**scene.landmarks, START_LANDMARK: start}
+    metadata["default_scene"]["start"] = {"seed": args.start_seed, "min_offset_mm": args.min_offset,
+                                          "reached_by": ["rrt", "sac"]}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     scene.save(args.out)
     print(f"{args.out}: {scene}, {args.out.stat().st_size / 1e6:.2f} MB, from {source}")

@@ -15,7 +15,7 @@ from needlesim.anatomy.phantom import PhantomConfig, arterial_brightness, save_i
 from needlesim.anatomy.template import load_template
 from needlesim.anatomy.testing import write_toy_subject
 from needlesim.anatomy.tumor import TumorConfig, TumorTemplate, find_placement, place_tumor
-from needlesim.anatomy.vessels import segment_vessels, threshold_vessels
+from needlesim.anatomy.vessels import VesselConfig, segment_vessels, threshold_vessels
 from needlesim.anatomy.vesseltree import IXI_TRUNKS, VesselTreeConfig, grow_vessel_tree, render_tubes
 
 
@@ -95,7 +95,7 @@ def test_mra_that_does_not_overlap_the_t1_is_refused_with_both_extents(toy, tmp_
     segment_vessels(files.mra, t1_aff, t1_extent=world_extent(files.t1, "T1"))  # the overlapping one is fine
 
 
-def test_alignment_difference_over_2_mm_is_reported(toy, caplog):
+def test_alignment_difference_over_2_mm_warns_only_for_the_origin_alignment(toy, caplog):
     from needlesim.anatomy.io import conform_intensities
 
     _, files, _ = toy  # its MRA's stored origin is shifted by (5, -3, 2) mm
@@ -104,7 +104,10 @@ def test_alignment_difference_over_2_mm_is_reported(toy, caplog):
         _, info = segment_vessels(files.mra, t1_aff)
     assert info["alignment"] == "world"
     assert info["alignment_difference_mm"] == pytest.approx(np.sqrt(38.0), abs=0.01)
-    assert "differ by 6.2 mm" in caplog.text
+    assert caplog.text == ""  # the scanner frame is kept: a slab's other origin is expected, not a warning
+    with caplog.at_level(logging.WARNING, logger="needlesim.anatomy.vessels"):
+        segment_vessels(files.mra, t1_aff, VesselConfig(alignment="origin"))
+    assert "differ by 6.2 mm" in caplog.text and "using 'origin' moves the vessels" in caplog.text
 
 
 # ---------------------------------------------------------------- tumors inside the brain

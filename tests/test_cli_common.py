@@ -25,7 +25,8 @@ def test_every_command_takes_verbosity_and_the_progress_switch():
         assert {"-v", "--verbose", "-q", "--quiet", "--no-progress"} <= options, name
 
 
-def test_quiet_is_kept_as_an_alias_of_no_progress():
+def test_quiet_is_kept_as_an_alias_of_no_progress(monkeypatch):
+    monkeypatch.setattr("needlesim.commandline.stderr_is_terminal", lambda: True)
     sub = _subcommands()["prepare"]
     args = apply_common_options(sub.parse_args(["--cohort"]))
     assert not args.no_progress and show_progress(args)
@@ -33,6 +34,14 @@ def test_quiet_is_kept_as_an_alias_of_no_progress():
     assert args.no_progress and not show_progress(args)
     args = apply_common_options(sub.parse_args(["--cohort", "--no-progress"]))
     assert args.no_progress and args.quiet == 0
+
+
+def test_progress_bars_only_on_a_terminal(monkeypatch):
+    sub = _subcommands()["prepare"]
+    monkeypatch.setattr("needlesim.commandline.stderr_is_terminal", lambda: False)
+    assert apply_common_options(sub.parse_args(["--cohort"])).no_progress  # a log file or a pipe: no \r noise
+    monkeypatch.setattr("needlesim.commandline.stderr_is_terminal", lambda: True)
+    assert not apply_common_options(sub.parse_args(["--cohort"])).no_progress
 
 
 def test_log_levels_follow_verbosity(capsys):

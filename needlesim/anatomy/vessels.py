@@ -22,7 +22,7 @@ from needlesim.anatomy.io import conformed_affine, load_image
 
 ALIGNMENTS = ("world", "origin")
 ALIGNMENT_WARN_MM = 2.0
-"""Above this difference between the two alignments, how far the vessels move is logged."""
+"""Above this difference between the two alignments, ``alignment="origin"`` warns how far the vessels move."""
 log = logging.getLogger(__name__)
 
 
@@ -108,11 +108,16 @@ def segment_vessels(path: str | Path, t1_affine: np.ndarray, config: VesselConfi
         check_overlap(path, t1_extent)
     shift = alignment_shift(path, t1_affine)
     moved = float(np.linalg.norm(shift))
-    if moved > ALIGNMENT_WARN_MM:
-        other = "origin" if config.alignment == "world" else "world"
+    if moved > ALIGNMENT_WARN_MM and config.alignment == "origin":
+        # The paper's correction moves the vessels off the scanner frame by this much: worth a warning.
         log.warning("MRA %s: the 'origin' (paper) and 'world' alignments differ by %.1f mm (shift %s mm); "
-                    "using '%s', '%s' would move the vessels by that much", Path(path).name, moved,
-                    np.round(shift, 1).tolist(), config.alignment, other)
+                    "using 'origin' moves the vessels that far from where the scanner put them ('world')",
+                    Path(path).name, moved, np.round(shift, 1).tolist())
+    else:
+        # 'world' keeps the scanner frame: a slab MRA (IXI's TOF, the phantoms') always has another
+        # field-of-view origin than the T1, so the difference is expected and only recorded.
+        log.debug("MRA %s: alignment 'world'; the 'origin' (paper) alignment would shift the vessels by %s mm "
+                  "(%.1f mm)", Path(path).name, np.round(shift, 1).tolist(), moved)
     mra, own_affine, corrected = conform_mra(path, t1_affine, config)
     mask = threshold_vessels(mra, config.threshold_fraction, what=f"MRA file {path}")
     info = {

@@ -34,6 +34,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "needlesim.cli.plan",
     "needlesim.cli.render",
     "needlesim.cli.export",
+    "needlesim.cli.configs",
 )
 
 

@@ -31,6 +31,8 @@ from pathlib import Path
 from typing import Any
 from dataclasses import asdict
 from needlesim import __version__
+from needlesim.commandline import choice_of
+from needlesim.planners.base import PLANNER_NAMES
 import numpy
 
 log = logging.getLogger(__name__)
@@ -48,10 +50,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "validate and measure each plan, and write plans.csv, starts.csv, tables, statistics, box plots "
         "and report.md into --out. Resumable: re-run the same command to continue.")
     parser.add_argument("--planners", nargs="+", default=None, metavar="NAME",
+                        type=choice_of(PLANNER_NAMES, "planner"),
                         help=f"planner names (default: {' '.join(DEFAULT_PLANNERS)}, skipping policies "
                              "without a model file)")
     parser.add_argument("--scenes", nargs="+", default=None, metavar="SCENES",
-                        help="'test' (default: the cohort's 68 test scenes), 'train', 'test:N' (its first N), "
+                        help="'test' (default: the cohort's 68 test scenes), 'train', 'test:N' (its first N), default (the shipped scene), "
                              "or scene files / folders of .npz scenes")
     parser.add_argument("--starts-per-scene", type=int, default=None, metavar="N",
                         help="start points per scene, the same for every planner (default 10, paper)")

@@ -17,7 +17,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "vessel and tumor, one STL surface per structure in LPS (with Slicer's SPACE=LPS header), and "
         "with --plan the path and target as Slicer markups (.mrk.json). See docs/planners.md.",
     )
-    parser.add_argument("--scene", required=True, type=Path, help="prepared scene (.npz)")
+    parser.add_argument("--scene", required=True, type=Path, help="prepared scene (.npz), or default (the shipped scene)")
     parser.add_argument("--out", required=True, type=Path, help="output folder (created)")
     parser.add_argument("--plan", type=Path, default=None, help="plan JSON written by `needlesim plan --out`")
     parser.add_argument("--name", default=None, help="file name stem (default: the scene file's stem)")

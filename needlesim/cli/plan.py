@@ -17,20 +17,17 @@ from typing import Any
 import numpy as np
 
 from needlesim.atomic import check_output_file
+from needlesim.commandline import choice_of
 from needlesim.planners.base import (
     OMPL_ALGORITHMS,
     PLANNER_NAMES,
     POLICY_PLANNERS,
     SAMPLING_ALGORITHMS,
     no_plan,
-    resolve_start,
-    resolve_target,
-    target_problem,
 )
-from needlesim.reachability import cached_solvability
-from needlesim.task import PAPER_TASK
 
 _SEARCH_ALGORITHMS = OMPL_ALGORITHMS + SAMPLING_ALGORITHMS
+_PLANNER = choice_of(PLANNER_NAMES, "planner")  # a typo'd name gets the closest one suggested
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -44,11 +41,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "and RAS mm views) and, with "
         "--slicer, as a 3D Slicer markups curve.",
     )
-    parser.add_argument("--scene", required=True, help="prepared scene file (.npz, Scene.save)")
-    parser.add_argument("--planner", required=True, choices=PLANNER_NAMES, help="which planner")
+    parser.add_argument("--scene", required=True, help="prepared scene file (.npz, Scene.save), or default (the shipped scene)")
+    parser.add_argument("--planner", required=True, choices=PLANNER_NAMES, type=_PLANNER, help="which planner")
     parser.add_argument("--start", nargs=3, type=float, metavar=("X", "Y", "Z"),
-                        help="start point in scene-frame (RAS) mm; default: one drawn from the "
-                        "paper's start region with --seed")
+                        help="start point in scene-frame (RAS) mm; default: the scene's 'start' landmark "
+                        "(the shipped default scene has one that reaches), else one drawn from the paper's "
+                        "start region with --seed")
     parser.add_argument("--reachable-start", action="store_true",
                         help="without --start: draw up to 200 start points and take the first that "
                         "can reach the target (most of the paper's region cannot: see docs/planners.md)")
@@ -91,8 +89,8 @@ def _register_entry_map(subparsers: argparse._SubParsersAction) -> None:
         "oracle, run a planner's entry search, and draw both over the brain surface: open / unreachable "
         "entries, solved candidates coloured by clearance beyond 3 mm, failed ones, the best entry (star), "
         "the tumor outline and the target.")
-    parser.add_argument("--scene", required=True, help="prepared scene file (.npz)")
-    parser.add_argument("--planner", choices=PLANNER_NAMES, default=None,
+    parser.add_argument("--scene", required=True, help="prepared scene file (.npz), or default (the shipped scene)")
+    parser.add_argument("--planner", choices=PLANNER_NAMES, type=_PLANNER, default=None,
                         help="planner whose entry search is drawn (default: the oracle only)")
     parser.add_argument("--entry-region", default="paper", metavar="paper|tumor-side|x0,x1,y0,y1",
                         help="region to map (default: the paper's)")
@@ -306,24 +304,21 @@ def _search(scene: Any, planner: Any, target: Any, config: Any) -> tuple[Any, An
 
 
 def _draw_start(scene: Any, target: Any, seed: int, draws: int) -> Any:
-    """The first of ``draws`` start points from the paper's region that the solvability
-    oracle does not prove unsolvable (the first point drawn when ``draws`` is 1)."""
+    """The start without --start: with ``draws`` > 1 (--reachable-start) the first draw the
+    solvability oracle does not prove unsolvable; else the scene's "start" landmark (the
+    shipped default scene has one that reaches) or the first point drawn with ``seed``."""
 
     # lazy: keeps `needlesim --help` fast (loads FCL, trimesh, scipy)
-    from needlesim.entry import sample_start_points
+    from needlesim.entry import START_LANDMARK, open_start, sample_start_points
 
-    points = sample_start_points(scene, draws, np.random.default_rng(seed))
-    if draws == 1:
-        return points[0]
-    centre = resolve_target(scene, target)
-    for point in points:
-        if target_problem(scene, resolve_start(point), centre, PAPER_TASK.target_radius,
-                          PAPER_TASK.max_insertion, PAPER_TASK.kappa) is not None:
-            continue  # the closed-form tests first: microseconds
-        if cached_solvability(scene, point, centre, target_radius=PAPER_TASK.target_radius,
-                              kappa=PAPER_TASK.kappa, max_insertion=PAPER_TASK.max_insertion).open:
-            return point
-    raise ValueError(f"--reachable-start: none of {draws} start points drawn with seed {seed} can reach the target")
+    if draws > 1:
+        try:
+            return open_start(scene, target, seed=seed, draws=draws)
+        except ValueError as error:
+            raise ValueError(f"--reachable-start: {error}") from None
+    if START_LANDMARK in scene.landmarks and target is None:
+        return np.asarray(scene.landmarks[START_LANDMARK], dtype=np.float64)
+    return sample_start_points(scene, 1, np.random.default_rng(seed))[0]
 
 
 def _print_text(result: dict[str, Any]) -> None:

@@ -11,6 +11,8 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 from dataclasses import replace
+from needlesim.commandline import choice_of
+from needlesim.planners.base import PLANNER_NAMES
 from needlesim.task import PAPER_TASK
 import numpy as np
 
@@ -18,6 +20,7 @@ log = logging.getLogger(__name__)
 
 __all__ = ["register"]
 
+_PLANNER = choice_of(PLANNER_NAMES, "planner")  # a typo'd name gets the closest one suggested
 _VIEW_NAMES = ("auto", "lateral", "anterior", "superior", "orbit")
 
 
@@ -36,7 +39,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "which is chosen by default when no display is present."
         ),
     )
-    render.add_argument("--scene", required=True, help="prepared scene file (.npz)")
+    render.add_argument("--scene", required=True, help="prepared scene file (.npz), or default (the shipped scene)")
     source = render.add_mutually_exclusive_group(required=True)
     source.add_argument("--plan", help="plan JSON (Plan.save_json) to render")
     source.add_argument("--planner", nargs="+", metavar="NAME", help="plan with these planners, then render")
@@ -69,8 +72,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "--planner-option NAME.model_path=FILE says otherwise."
         ),
     )
-    compare.add_argument("--scene", required=True, help="prepared scene file (.npz)")
-    compare.add_argument("--planners", nargs="+", required=True, metavar="NAME",
+    compare.add_argument("--scene", required=True, help="prepared scene file (.npz), or default (the shipped scene)")
+    compare.add_argument("--planners", nargs="+", required=True, metavar="NAME", type=_PLANNER,
                          help="planner names, e.g. ddpg ppo rrt sac")
     compare.add_argument("--out", required=True, help="output PNG")
     compare.add_argument("--start", nargs=3, type=float, metavar=("X", "Y", "Z"),
@@ -93,7 +96,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "its entry point, the target sphere, and a legend entry per structure to toggle it."
         ),
     )
-    view.add_argument("--scene", required=True, help="prepared scene file (.npz)")
+    view.add_argument("--scene", required=True, help="prepared scene file (.npz), or default (the shipped scene)")
     view.add_argument("--plan", nargs="*", default=[], metavar="PLAN", help="plan JSON(s) to show")
     view.add_argument("--out", required=True, help="output .html")
     view.add_argument("--max-triangles", type=int, default=150_000,
@@ -110,7 +113,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "slices",
         help="axial, coronal and sagittal slices through the target with labels and plans (PNG)",
     )
-    slices.add_argument("--scene", required=True, help="prepared scene file (.npz)")
+    slices.add_argument("--scene", required=True, help="prepared scene file (.npz), or default (the shipped scene)")
     slices.add_argument("--plan", nargs="+", default=[], metavar="PLAN", help="plan JSON(s) to overlay")
     slices.add_argument("--out", required=True, help="output PNG")
     slices.add_argument("--t1", help="intensity volume (.nii/.nii.gz/.mgz) as background, e.g. the subject's T1; "
@@ -197,18 +200,16 @@ def _planner_options(args: argparse.Namespace, name: str) -> dict[str, Any]:
 
 
 def _reachable_start(scene: Any, seed: int, candidates: int = 64) -> Any:
-    """A start from the scene's start region (paper III-B4) that passes the reachability test
-    (``needlesim.reachability.reachable_mask``, as training draws them); the first draw if none does."""
+    """The scene's "start" landmark, else the first of ``candidates`` starts from the start region
+    (paper III-B4) that the solvability oracle does not prove unsolvable; the first draw if none."""
 
     # lazy: keeps `needlesim --help` fast (loads FCL, trimesh, scipy)
-    from needlesim.entry import sample_start_points
-    from needlesim.reachability import reachable_mask
+    from needlesim.entry import sample_start_points, scene_start
 
-    points = sample_start_points(scene, candidates, np.random.default_rng(seed))
-    target = scene.landmarks["target"]
-    ok = reachable_mask(points, (0.0, 0.0, -1.0), target, kappa=PAPER_TASK.kappa,
-                        target_radius=PAPER_TASK.target_radius, max_insertion=PAPER_TASK.max_insertion)
-    return points[int(np.argmax(ok))] if ok.any() else points[0]
+    try:
+        return scene_start(scene, seed=seed, draws=candidates)
+    except ValueError:
+        return sample_start_points(scene, 1, np.random.default_rng(seed))[0]
 
 
 def _plan_with(scene: Any, args: argparse.Namespace) -> list[Any]:

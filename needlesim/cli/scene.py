@@ -9,7 +9,7 @@ import json
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the core subcommands to the ``needlesim`` parser."""
     info = subparsers.add_parser("info", help="describe a prepared scene file")
-    info.add_argument("--scene", required=True, help="prepared scene (.npz)")
+    info.add_argument("--scene", required=True, help="prepared scene (.npz), or default (the shipped scene)")
     info.set_defaults(func=_info)
 
     query = subparsers.add_parser(
@@ -18,7 +18,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Print the signed clearance of each point (scene-frame mm) to the nearest "
         "obstacle: positive outside, negative inside.",
     )
-    query.add_argument("--scene", required=True, help="prepared scene (.npz)")
+    query.add_argument("--scene", required=True, help="prepared scene (.npz), or default (the shipped scene)")
     query.add_argument(
         "--point", nargs=3, type=float, action="append", required=True, metavar=("X", "Y", "Z"),
         help="a point in scene-frame mm; repeat for several",

@@ -20,11 +20,13 @@ from importlib import resources
 from pathlib import Path
 
 __all__ = [
+    "DEFAULT_SCENE_ALIAS",
     "DEFAULT_SCENE_NAME",
     "data_dir",
     "default_scene_path",
     "model_dir",
     "models_dir",
+    "resolve_scene_alias",
     "scenes_dir",
     "shipped_models",
 ]
@@ -57,6 +59,20 @@ def default_scene_path() -> Path:
             f"the default scene {path} is missing from this installation; reinstall needlesim or "
             "pass scenes= (a scene file, a folder of them, or scenes='cohort' for the cohort's train split)"
         )
+    return path
+
+
+DEFAULT_SCENE_ALIAS = "default"
+"""The name that stands for :func:`default_scene_path` wherever a scene path is taken
+(``needlesim plan --scene default``, ``gym.make(ID, scenes="default")``, ``--scenes default``)."""
+
+
+def resolve_scene_alias(entry: str | os.PathLike[str]) -> Path:
+    """``entry`` as a path, with :data:`DEFAULT_SCENE_ALIAS` meaning the shipped default scene
+    (unless a file or folder of that name exists in the working directory)."""
+    path = Path(entry).expanduser()
+    if str(entry) == DEFAULT_SCENE_ALIAS and not path.exists():
+        return default_scene_path()
     return path
 
 

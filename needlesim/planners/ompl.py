@@ -47,6 +47,7 @@ from typing import TYPE_CHECKING, Any, Iterator, Sequence
 
 import numpy as np
 
+from needlesim.extras import MissingExtraError, missing_extra_message
 from needlesim.kinematics import DEFAULT_KAPPA, DEFAULT_STEP_LENGTH, Pose, frame_columns, quaternion_multiply, step
 from needlesim.collision import check_step_exempt
 from needlesim.needle import check_exemption
@@ -149,6 +150,8 @@ def import_ompl() -> tuple[Any, Any, Any]:
         from ompl import control as oc
         from ompl import util as ou
     except ImportError as error:
+        if isinstance(error, ModuleNotFoundError) and error.name == "ompl":  # not installed at all
+            raise MissingExtraError(missing_extra_message(error, "an OMPL planner"), name="ompl") from None
         raise ImportError(
             f"the OMPL planners need the OMPL 2.x Python bindings with ompl.base, ompl.control "
             f"and ompl.util (pip install 'ompl>=2.0'): {error}"

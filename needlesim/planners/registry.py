@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+from needlesim.commandline import did_you_mean
 from needlesim.planners.base import (
     DEFAULT_POLICY_SAMPLES,
     DEFAULT_POLICY_TEMPERATURE,
@@ -59,7 +60,8 @@ def make_planner(name: str, **kwargs: Any) -> Planner:
         return SamplingPlanner(key, _config(SamplingConfig, key, kwargs))
     if key == "straight":
         return StraightPlanner(_config(StraightConfig, key, kwargs))
-    raise ValueError(f"unknown planner {name!r}; choose one of {', '.join(PLANNER_NAMES)}")
+    raise ValueError(f"unknown planner {name!r}{did_you_mean(key, PLANNER_NAMES)} (choose one of "
+                     f"{', '.join(PLANNER_NAMES)})")
 
 
 def _config(cls: type, name: str, kwargs: dict[str, Any]) -> Any:

@@ -34,10 +34,11 @@ from typing import Any
 
 import yaml
 from needlesim.models import ALGORITHMS
+from needlesim.training.paths import configs_dir
 from needlesim.networks import ACTIVATIONS, CUSTOM_POLICIES
 
 OFF_POLICY = frozenset({"sac", "ddpg"})
-CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+CONFIG_DIR = configs_dir()
 ENV_ID = "needlesim/NeedleSteering-v0"
 
 RUN_KEYS = frozenset(

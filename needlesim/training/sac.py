@@ -4,12 +4,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from needlesim.training.cli import main as _main
+from needlesim.training.launch import run_trainer
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the SAC trainer with command-line arguments ``argv`` (default: sys.argv)."""
-    return _main("sac", argv)
+    return run_trainer("sac", argv)
 
 
 if __name__ == "__main__":
