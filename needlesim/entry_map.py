@@ -9,8 +9,11 @@ brain-surface height map in the scene's x-y plane (RAS: x left-right, y posterio
   leaves open;
 - the planned candidates: filled circles coloured by the minimum clearance beyond the first
   3 mm (mm, colour bar) where the plan succeeded, red crosses where it failed;
-- a star on the best entry, the tumor's outline (its projection on x-y), the target (+) and
-  the region's rectangles.
+- a star on the best entry, the tumor's outline (its projection on x-y, in the tumor colour
+  of every picture), the target (+) and the region's rectangles.
+
+The map is oriented as the axial slice of ``needlesim slices`` (radiological): the patient's
+right (+x) on the left, anterior up, with R/L/A/P letters at the edges.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from needlesim.entry_search import check_target, search_entries
 from needlesim.kinematics import INSERTION_QUATERNION, Pose
 from needlesim.labels import TUMOR
 from needlesim.reachability import reachable_mask
+from needlesim.render.style import RenderStyle
 import io
 
 if TYPE_CHECKING:
@@ -86,7 +90,8 @@ def entry_map(scene: "Scene", planner: Any = None, target: Any = None, *, config
 
         indices = tqdm(indices, desc="oracle map", unit="entry")
     for i in indices:
-        verdict = oracle_verdicts(scene, [Pose(points[i], INSERTION_QUATERNION)], centre, model, config.cell_voxels)[0]
+        verdict = oracle_verdicts(scene, [Pose(points[i], INSERTION_QUATERNION)], centre, model, config.cell_voxels,
+                                  region.midline)[0]
         is_open[i] = verdict.open
     search = search_entries(scene, planner, centre, config) if planner is not None else None
     return EntryMap(region, points, is_open, search, centre)
@@ -102,6 +107,7 @@ def draw_entry_map(scene: "Scene", data: EntryMap, path: str | Path, *, title: s
     import matplotlib.pyplot as plt
 
 
+    style = RenderStyle()  # the structure colours of every other picture
     region = data.region
     nx, ny = region.surface_z.shape
     x = region.origin[0] + region.spacing[0] * np.arange(nx)
@@ -112,7 +118,8 @@ def draw_entry_map(scene: "Scene", data: EntryMap, path: str | Path, *, title: s
     axes.imshow(height, origin="lower", extent=extent, cmap="Greys", alpha=0.35, aspect="equal")
     tumor = (scene.labels == TUMOR).any(axis=2).T.astype(float)
     if tumor.any():
-        axes.contour(x, y, tumor, levels=[0.5], colors="darkorange", linewidths=1.6)
+        axes.contour(x, y, tumor, levels=[0.5], colors=[style.tumor[:3]], linewidths=1.6)
+        axes.plot([], [], color=style.tumor[:3], lw=1.6, label="tumor outline (from above)")
     for low, high in region.rectangles:
         axes.add_patch(plt.Rectangle(low, *(high - low), fill=False, edgecolor="black", linestyle="--", linewidth=1))
     points, is_open = data.grid_points, data.grid_open
@@ -137,15 +144,20 @@ def draw_entry_map(scene: "Scene", data: EntryMap, path: str | Path, *, title: s
         if best is not None:
             axes.scatter([best.pose.position[0]], [best.pose.position[1]], marker="*", s=320, color="gold",
                          edgecolors="black", linewidths=1.0, zorder=4, label="best entry")
-    axes.scatter([data.target[0]], [data.target[1]], marker="+", s=120, color="darkorange", linewidths=2,
+    axes.scatter([data.target[0]], [data.target[1]], marker="+", s=120, color="black", linewidths=2,
                  label="target", zorder=4)
     low = np.minimum(region.rectangles[:, 0].min(axis=0), data.target[:2]) - 10
     high = np.maximum(region.rectangles[:, 1].max(axis=0), data.target[:2]) + 10
-    axes.set_xlim(low[0], high[0])
+    # Oriented as the axial slice of `needlesim slices` (radiological): the patient's right (+x in
+    # RAS) on the image's left, anterior up, with the same edge letters.
+    axes.set_xlim(high[0], low[0])
     axes.set_ylim(low[1], high[1])
-    axes.set_xlabel("x (mm, left-right)")
+    for (u, v, ha, va), letter in zip(((0.02, 0.5, "left", "center"), (0.98, 0.5, "right", "center"),
+                                       (0.5, 0.98, "center", "top"), (0.5, 0.02, "center", "bottom")), "RLAP"):
+        axes.text(u, v, letter, transform=axes.transAxes, ha=ha, va=va, fontsize=12, weight="bold", color="black")
+    axes.set_xlabel("x (mm; the patient's right on the left, as in the axial slice)")
     axes.set_ylabel("y (mm, posterior-anterior)")
-    axes.set_title(title or "Entry-quality map (seen from above; tumor outlined in orange)", fontsize=10)
+    axes.set_title(title or "Entry-quality map (seen from above; tumor outlined)", fontsize=10)
     axes.legend(loc="upper left", fontsize=7, framealpha=0.85)
     figure.tight_layout()
 

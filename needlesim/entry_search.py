@@ -467,14 +467,16 @@ def check_target(scene: "Scene", target: Any) -> np.ndarray:
 
 
 def oracle_verdicts(scene: "Scene", poses: Sequence[Pose], target: np.ndarray, model: NeedleModel,
-                    cell_voxels: int = 2) -> list[Solvability]:
+                    cell_voxels: int = 2, midline: float | None = None) -> list[Solvability]:
     """The solvability oracle on each pose for ``model`` (memoised on the scene, so the
     planner's own check of the same problem is free).
 
     A re-aiming planner (the straight needle) is judged from the pose aimed at the target
     centre, with the closed-form tests only (its exact line checks are cheaper than a grid
     search), and an entry whose line to the target points out of the head -- 90 degrees or
-    more from inferior -- counts as unreachable.
+    more from inferior -- counts as unreachable, as does (given the region's ``midline``, x mm)
+    an entry on the other side of the midline from the target: its straight line would cross
+    the falx and the superior sagittal sinus to reach the other hemisphere.
     """
 
     verdicts = []
@@ -483,6 +485,10 @@ def oracle_verdicts(scene: "Scene", poses: Sequence[Pose], target: np.ndarray, m
         if model.reaims:
             offset = target - pose.position
             grid = False
+            if midline is not None and (pose.position[0] - midline) * (target[0] - midline) < 0:
+                verdicts.append(Solvability("unreachable", f"the straight line from this entry crosses the midline "
+                                            f"(x = {midline:.1f} mm) to a target in the other hemisphere", "start"))
+                continue
             if np.linalg.norm(offset) > 1e-9:
                 direction = offset / np.linalg.norm(offset)
                 angle = math.degrees(math.acos(float(np.clip(direction @ INFERIOR, -1.0, 1.0))))
@@ -524,7 +530,7 @@ def screen_candidates(scene: "Scene", planner: Any, target: Any = None,
     poses = candidate_poses(scene, region, centre, float(config.cone_deg), int(config.candidates))
     began = time.perf_counter()
     if config.oracle:
-        verdicts = oracle_verdicts(scene, poses, centre, model, config.cell_voxels)
+        verdicts = oracle_verdicts(scene, poses, centre, model, config.cell_voxels, region.midline)
     else:
         verdicts = [Solvability("unknown", "oracle switched off", "grid") for _ in poses]
     return centre, region, poses, verdicts, time.perf_counter() - began

@@ -33,6 +33,7 @@ import numpy as np
 from needlesim.atomic import atomic_write_bytes, atomic_write_text
 from needlesim.labels import STRUCTURES
 from needlesim.planners.export import save_slicer_markups
+from needlesim.render.style import RenderStyle
 
 if TYPE_CHECKING:
     import trimesh
@@ -53,11 +54,12 @@ __all__ = [
 
 LABEL_COLORS: dict[int, tuple[str, tuple[int, int, int]]] = {
     0: ("background", (0, 0, 0)),
-    1: ("ventricle", (88, 106, 215)),
-    2: ("vessel", (216, 101, 79)),
-    3: ("tumor", (253, 232, 158)),
+    **{label: (name, tuple(round(255 * c) for c in RenderStyle().structure_color(name)[:3]))
+       for label, name in STRUCTURES.items()},
 }
-"""Label id -> (name, RGB 0-255) of the color table (names are ``needlesim.labels.STRUCTURES``)."""
+"""Label id -> (name, RGB 0-255) of the color table (names are ``needlesim.labels.STRUCTURES``): the
+colours of :class:`needlesim.render.style.RenderStyle`, so Slicer shows every structure in the colour
+of the frames, slices, entry maps and the viewer."""
 
 SLICER_STL_HEADER = "3D Slicer output. SPACE=LPS"
 """The STL header comment Slicer writes for a model saved in LPS (read back by Slicer)."""

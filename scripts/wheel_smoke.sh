@@ -1,14 +1,18 @@
 #!/usr/bin/env bash
 # The wheel smoke test (CI runs it, `make wheel-smoke`): build needlesim's wheel, install it into
-# a fresh venv OUTSIDE the source tree, and run what a new user runs: phantom -> prepare ->
-# gym.make -> plan with the default (shipped SAC) policy -> render one frame -> Slicer export.
+# a fresh venv OUTSIDE the source tree, and run what a new user runs:
+#   1. the core install (the wheel without extras): no torch/MuJoCo/OMPL, its size on disk, the
+#      time to the first gym.make, a numpy planner, the one-line "install the extra" message;
+#   2. the same venv with every extra (`needlesim[all]`): phantom -> prepare -> gym.make -> plan
+#      with the default (shipped SAC) policy -> render one frame -> Slicer export, then the
+#      README's first-run command list verbatim in an empty folder (scripts/readme_commands.py).
 #
 #   bash scripts/wheel_smoke.sh [BUILD_PYTHON]
 #
 # BUILD_PYTHON (default .venv/bin/python) builds the wheel without build isolation (it needs
-# setuptools>=77 and wheel). The fresh venv is made with $BASE_PYTHON (default python3) and gets
-# torch==$TORCH_VERSION first (the CPU wheel on disk on the project's machines), then the wheel
-# and its dependencies. Nothing of the source tree is on the path: PYTHONPATH and
+# setuptools>=77 and wheel). The fresh venv is made with $BASE_PYTHON (default python3); it gets
+# the bare wheel first (step 1), then torch==$TORCH_VERSION (the CPU wheel on disk on the
+# project's machines) and the wheel's extras `all`. Nothing of the source tree is on the path: PYTHONPATH and
 # NEEDLESIM_SCENES are unset and the commands run in a temporary folder.
 set -euo pipefail
 SRC="$(cd "$(dirname "$0")/.." && pwd)"
@@ -39,16 +43,31 @@ assert any(n.endswith(".dist-info/licenses/LICENSE") for n in names), "wheel lac
 print(f"{sys.argv[1].rsplit('/', 1)[-1]}: {len(names)} files, package data present")
 PY
 
-step "fresh venv ($BASE_PYTHON), torch==$TORCH_VERSION, the wheel"
+step "core install: fresh venv ($BASE_PYTHON), the wheel without extras"
 "$BASE_PYTHON" -m venv "$WORK/venv"
 V="$WORK/venv/bin"
-pip_quiet "$V/python" -m pip install -q --upgrade pip
-pip_quiet "$V/python" -m pip install -q "torch==$TORCH_VERSION"
 pip_quiet "$V/python" -m pip install -q "$WHEEL"
 
 cd "$WORK"
 unset PYTHONPATH NEEDLESIM_SCENES
 export NEEDLESIM_DATA="$WORK/cache" MUJOCO_GL="${MUJOCO_GL:-egl}" PYOPENGL_PLATFORM="${PYOPENGL_PLATFORM:-egl}"
+
+step "core install: no heavy library, size, time to the first gym.make, the extra's message"
+"$V/python" "$SRC/scripts/wheel_smoke.py" --core
+mkdir "$WORK/core" && cd "$WORK/core"
+"$V/needlesim" plan --scene default --planner fastrrt -q >/dev/null
+set +e
+message="$("$V/needlesim" plan --scene default --planner rrt 2>&1 >/dev/null)"
+code=$?
+set -e
+echo "needlesim plan --planner rrt (exit $code): $message"
+[ "$code" = 2 ] && [ "$(printf '%s\n' "$message" | wc -l)" = 1 ] && [[ "$message" == *"needlesim[ompl]"* ]] \
+  || { echo "a core install must refuse --planner rrt in one line naming the 'ompl' extra" >&2; exit 1; }
+cd "$WORK"
+
+step "every extra: torch==$TORCH_VERSION, then needlesim[all]"
+pip_quiet "$V/python" -m pip install -q "torch==$TORCH_VERSION"
+pip_quiet "$V/python" -m pip install -q "$WHEEL[all]"
 
 step "needlesim phantom"
 "$V/needlesim" phantom phantom --subjects 1 --tumors 1 -q
@@ -72,5 +91,10 @@ if [ "$code" -gt 1 ] || [ ! -s plan.json ]; then echo "needlesim plan failed (ex
 
 step "needlesim export for Slicer"
 "$V/needlesim" export --scene scene.npz --out slicer --plan plan.json
-"$V/python" -m training.sac --help >/dev/null
+"$V/python" -m needlesim.training.sac --help >/dev/null
+if "$V/python" -c "import training" 2>/dev/null; then echo "the wheel installs a top-level 'training'" >&2; exit 1; fi
+
+step "the README's first-run commands, verbatim, in an empty folder"
+mkdir "$WORK/readme"
+PATH="$V:$PATH" "$V/python" "$SRC/scripts/readme_commands.py" --readme "$SRC/README.md" --folder "$WORK/readme"
 step "passed"

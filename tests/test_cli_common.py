@@ -77,3 +77,8 @@ def test_a_closed_pipe_ends_quietly(tmp_path):
     err = proc.stderr.read().decode()
     assert proc.wait() == 141
     assert "Traceback" not in err and "BrokenPipe" not in err
+
+
+def test_no_help_text_shows_a_doubled_percent_sign():
+    for name, sub in _subcommands().items():
+        assert "%%" not in sub.format_help(), name  # descriptions are not %-formatted: one % prints as is

@@ -342,3 +342,14 @@ def test_screening_once_makes_the_searchs_oracle_a_lookup(open_scene, monkeypatc
     monkeypatch.setattr(reachability, "solvability", judged_again)
     result = search_entries(open_scene, planner, config=config)
     assert [c.solvability for c in sorted(result.candidates, key=lambda c: c.index)] == screened
+
+
+def test_the_straight_needle_keeps_to_the_targets_side_of_the_midline():
+    """A re-aimed straight line from the other rectangle would cross the falx: never solved."""
+    scene = Scene.load("default")  # the shipped scene: a tumor left of the midline
+    result = search_entries(scene, make_planner("straight"), config=EntrySearchConfig(candidates=16))
+    midline = resolve_region(scene, "paper").midline
+    side = np.sign(result.target[0] - midline)
+    across = [c for c in result.candidates if np.sign(c.pose.position[0] - midline) != side]
+    assert across and result.solved > 0
+    assert all(not c.solved and "crosses the midline" in c.solvability.reason for c in across)

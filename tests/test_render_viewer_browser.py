@@ -20,21 +20,34 @@ pytestmark = pytest.mark.skipif(
     reason="no headless Chromium installed (run scripts/install_system_deps.sh: Debian package chromium)",
 )
 
-WIDTH, HEIGHT = 800, 600
+WINDOWS = ((800, 600), (1280, 900))
+"""Two browser window sizes: the responsive page must fill both."""
 
 
-@pytest.fixture(scope="module")
-def page(tmp_path_factory):
+@pytest.fixture(scope="module", params=WINDOWS, ids=lambda size: f"{size[0]}x{size[1]}")
+def page(request, tmp_path_factory):
+    width, height = request.param
     folder = tmp_path_factory.mktemp("browser")
     scene = small_scene()
     plan = small_plan(scene, planner="sac")
-    out = write_viewer(scene, [plan], folder / "view.html", ViewerConfig(width=WIDTH, height=HEIGHT, show_brain=False))
-    shot = screenshot(out, folder / "view.png", WIDTH, HEIGHT + 50)
-    dom = dump_dom(out, WIDTH, HEIGHT + 50)
+    out = write_viewer(scene, [plan], folder / "view.html", ViewerConfig(show_brain=False), title="small: sac")
+    shot = screenshot(out, folder / "view.png", width, height)
+    dom = dump_dom(out, width, height)
     found = re.search(r'<pre id="needlesim-projection"[^>]*>(.*?)</pre>', dom, re.S)
     assert found, "the page never recorded its projection: plotly did not draw the scene"
     projection = json.loads(html.unescape(found.group(1)))
     return iio.imread(shot)[..., :3], projection
+
+
+def test_the_page_fills_the_window_and_is_titled(page):
+    image, projection = page
+    window = (projection["width"], projection["height"])
+    assert image.shape[1] == window[0] and image.shape[0] >= window[1]
+    plot_width, plot_height = projection["plot"]
+    assert abs(plot_width - window[0]) <= 2 and abs(plot_height - window[1]) <= 2, (projection["plot"], window)
+    assert projection["title"] == "small: sac"
+    # the dark figure reaches the bottom-right corner: no white page margin around it
+    assert image[window[1] - 3, window[0] - 3].max() < 60
 
 
 def _path_colour_mask(image: np.ndarray, rgb: tuple[int, int, int], tolerance: int = 45) -> np.ndarray:
@@ -43,22 +56,22 @@ def _path_colour_mask(image: np.ndarray, rgb: tuple[int, int, int], tolerance: i
 
 def test_screenshot_is_not_blank(page):
     image, _ = page
-    assert image.shape[0] >= HEIGHT and image.shape[1] == WIDTH
     assert image.std() > 10.0
     assert len(np.unique(image.reshape(-1, 3)[::7], axis=0)) > 200
 
 
 def test_path_pixels_are_where_the_projection_says(page):
     image, projection = page
+    width = projection["width"]
     (path,) = projection["paths"]
     rgb = tuple(int(v) for v in re.findall(r"\d+", path["color"]))
     pixels = np.asarray(path["pixels"], dtype=float)
-    inside = (pixels[:, 0] >= 0) & (pixels[:, 0] < WIDTH) & (pixels[:, 1] >= 0) & (pixels[:, 1] < image.shape[0])
+    inside = (pixels[:, 0] >= 0) & (pixels[:, 0] < width) & (pixels[:, 1] >= 0) & (pixels[:, 1] < image.shape[0])
     assert inside.mean() > 0.9, "the initial camera should show the path"
     mask = _path_colour_mask(image, rgb)
     rows, columns = np.nonzero(mask)
     # Ignore the legend's swatch (right-hand side of the figure).
-    keep = columns < 0.7 * WIDTH
+    keep = columns < 0.7 * width
     rows, columns = rows[keep], columns[keep]
     assert len(rows) > 30, "the path's colour is missing from the screenshot"
     coloured = np.stack([columns, rows], axis=1).astype(float)

@@ -5,7 +5,9 @@ the paper's train/test split.
 from __future__ import annotations
 
 import json
+import logging
 import re
+import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -21,6 +23,8 @@ from needlesim.anatomy.tumor import (
 from needlesim.anatomy.vessels import VesselConfig, segment_vessels
 from needlesim.atomic import atomic_write_text
 from needlesim.labels import TUMOR
+
+log = logging.getLogger(__name__)
 
 INDEX_FORMAT = "needlesim.prepared/1"
 IXI_NAME = re.compile(r"^(IXI\d{3}-[A-Za-z]+-\d{4})-(T1|T2|PD|MRA|DTI)(?:-\d+)?\.(?:nii\.gz|nii|mgz)$")
@@ -93,13 +97,20 @@ def prepare_subject(
 
     ``seed`` seeds the subject's generator (tumor choice, then placements).
     """
+    began = time.perf_counter()
     check_same_subject(files)
     rng = np.random.default_rng(seed)
     tumor_path = Path(tumor_files[pick_tumor_index(rng, len(tumor_files))])
     t1, t1_affine, _ = conform_intensities(files.t1, what="T1")
     aseg, _ = conform_labels(files.aseg, target_affine=t1_affine, what="segmentation")
     seg = extract_structures(aseg, files.aseg, config.segmentation)
+    log.debug("%s: T1 %s conformed to %s; %d ventricle and %d brain voxels, brain-stem centroid voxel %s (%.1f s)",
+              files.subject, files.t1.name, t1.shape, int(seg.ventricles.sum()), int(seg.brain.sum()),
+              np.round(seg.brainstem_centroid_voxel, 1).tolist(), time.perf_counter() - began)
     vessels, vessel_info = segment_vessels(files.mra, t1_affine, config.vessels, t1_extent=world_extent(files.t1, "T1"))
+    log.debug("%s: %d vessel voxels from %s above %.1f (%s alignment; %.1f s)", files.subject,
+              vessel_info["vessel_voxels"], files.mra.name, vessel_info["threshold_value"], vessel_info["alignment"],
+              time.perf_counter() - began)
     tumor_labels = conform_tumor(tumor_path)
     template = enhancing_mask(tumor_labels, tumor_path, config.tumor)
     binary = binarise_t1(t1) if config.placement_mask == "t1" else seg.brain
@@ -107,6 +118,9 @@ def prepare_subject(
                                brain=seg.brain if config.tumor.inside_brain else None)
     tumor = place_tumor(template, placement, t1.shape)
     labels = compose_labels(seg.ventricles, vessels, tumor)
+    log.debug("%s: tumor %s placed at corner voxel %s after %d tries (%d rejected outside the brain), %d solid "
+              "voxels; composed in %.1f s", files.subject, tumor_path.name, [int(v) for v in placement.offset],
+              placement.tries, placement.rejected_outside_brain, int(tumor.sum()), time.perf_counter() - began)
     landmarks = {
         "brainstem_centroid": tuple(float(v) for v in voxel_to_world(t1_affine, seg.brainstem_centroid_voxel)),
         "tumor_centroid": tuple(float(v) for v in voxel_to_world(t1_affine, np.argwhere(tumor).mean(axis=0))),

@@ -199,8 +199,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "prepare", help="MRI files (IXI T1 + FastSurfer aseg, MRA, BraTS seg) -> prepared scenes",
         description="Run the paper's data preparation (III-A): conform to 256^3 at 1 mm RAS, ventricles and "
-                    "brain-stem from the FastSurfer segmentation, vessels = MRA > 67 %% of its maximum, tumor "
-                    "placed above the brain-stem centroid with > 90 %% overlap; writes Scene .npz files.")
+                    "brain-stem from the FastSurfer segmentation, vessels = MRA > 67 % of its maximum, tumor "
+                    "placed above the brain-stem centroid with > 90 % overlap; writes Scene .npz files.")
     one = p.add_argument_group("one subject")
     one.add_argument("--t1", help="T1 volume (.nii/.nii.gz/.mgz), e.g. IXI002-Guys-0828-T1.nii.gz")
     one.add_argument("--aseg", help="FastSurfer segmentation: <sid>/mri/aparc.DKTatlas+aseg.deep.mgz (or aseg.mgz)")

@@ -104,7 +104,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                            "about 10 MB of HTML; 0 keeps all)")
     view.add_argument("--no-brain", action="store_true", help="leave out the brain surface")
     view.add_argument("--no-clip", action="store_true", help="keep obstacle parts outside the brain mask")
-    view.add_argument("--title", help="page title (default: the scene file name)")
+    view.add_argument("--title", help="page and figure title (default: the scene file name and the plans' planners)")
     view.add_argument("--screenshot", metavar="PNG",
                       help="also open the page in headless Chromium and save a screenshot (needs chromium)")
     view.set_defaults(func=_guarded(_view))
@@ -283,14 +283,15 @@ def _view(args: argparse.Namespace) -> int:
             raise ValueError(f"--plan {path}: not a readable plan JSON ({error})") from None
     config = ViewerConfig(max_triangles=args.max_triangles or None, show_brain=not args.no_brain,
                           clip_to_brain=not args.no_clip)
-    out = write_viewer(scene, plans, args.out, config, title=args.title or Path(args.scene).stem,
-                       plan_names=[str(p) for p in args.plan])
+    planners = ", ".join(dict.fromkeys(plan.planner for plan in plans))
+    title = args.title or (f"{Path(args.scene).stem}: {planners}" if planners else Path(args.scene).stem)
+    out = write_viewer(scene, plans, args.out, config, title=title, plan_names=[str(p) for p in args.plan])
     print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)")
     if args.screenshot:
         # lazy: keeps `needlesim --help` fast
         from needlesim.render.browser import screenshot
 
-        screenshot(out, args.screenshot, config.width, config.height)
+        screenshot(out, args.screenshot)  # Chromium's default window; the page fills it
         print(f"wrote {args.screenshot} (headless Chromium)")
     return 0
 

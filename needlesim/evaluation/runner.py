@@ -16,6 +16,7 @@ import functools
 import hashlib
 import importlib
 import json
+import logging
 import math
 import os
 import time
@@ -38,6 +39,8 @@ from needlesim.evaluation.problems import scene_digest
 import multiprocessing
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from needlesim.lifetime import die_with_parent
+
+log = logging.getLogger(__name__)
 
 KEY_COLUMNS = ["planner", "scene_id", "start_index"]
 ROW_COLUMNS = [
@@ -371,6 +374,8 @@ def run_tasks(tasks: Sequence[Task], out_dir: str | Path, config: RunConfig = Ru
         buffer.clear()
         last_flush = time.monotonic()
 
+    log.debug("evaluate: %d tasks, %d already in %s, %d to run on %s with %d worker(s)", len(tasks),
+              len(tasks) - len(todo), store.path, len(todo), config.backend, workers)
     bar = _progress(len(todo), config.progress)
     try:
         for result in _results(todo, config) if todo else iter(()):
@@ -381,6 +386,8 @@ def run_tasks(tasks: Sequence[Task], out_dir: str | Path, config: RunConfig = Ru
             buffer.append(row)
             errors += row["status"] == ERROR_STATUS
             wall.setdefault(str(row["planner"]), []).append(float(row["wall_time_s"]))
+            log.debug("evaluate: %s on %s start %s: %s in %.2f s%s", row["planner"], row["scene_id"],
+                      row["start_index"], row["status"], row["wall_time_s"], f" ({row['error']})" if row.get("error") else "")
             if on_result is not None:
                 on_result(result)
             bar.update(1)

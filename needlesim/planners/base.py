@@ -23,6 +23,7 @@ are imported inside the functions that use them.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 from typing import TYPE_CHECKING, Any, Protocol, Sequence, runtime_checkable
 
@@ -33,6 +34,8 @@ from needlesim.reachability import turning_gap
 from needlesim.plan import Plan
 from needlesim.task import PAPER_TASK
 from needlesim.reachability import cached_solvability
+
+log = logging.getLogger(__name__)
 
 if TYPE_CHECKING:
     from needlesim.scene import Scene
@@ -254,6 +257,8 @@ def no_plan(
     if info:
         details.update(info)
     details["validation"] = {"valid": False, "reason": reason}
+    log.debug("%s: %s from %s mm after %.3f s: %s", name, status, np.round(start.position, 1).tolist(),
+              computation_time, reason)
     return Plan(
         poses=start.as_array()[None, :], actions=np.zeros(0), rolls=np.zeros(0), target=target,
         step_length=step_length, kappa=kappa, planner=name, computation_time=computation_time,
@@ -285,4 +290,6 @@ def finish_plan(
         new_status = status
     else:
         new_status = result.status
+    log.debug("%s: %s, %d steps in %.3f s from %s mm; validation: %s", plan.planner, new_status, plan.n_steps,
+              plan.computation_time, np.round(plan.positions[0], 1).tolist(), info["validation"].get("reason"))
     return dataclasses.replace(plan, reached_target=result.valid, status=new_status, info=info)

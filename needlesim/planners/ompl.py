@@ -39,6 +39,7 @@ docs/planners.md). The goal sampler's numpy generator is seeded from the same se
 from __future__ import annotations
 
 import contextlib
+import logging
 import dataclasses
 import math
 import time
@@ -67,6 +68,8 @@ from needlesim.planners.base import (
 )
 from needlesim.plan import Plan
 from needlesim.task import PAPER_TASK, check_number
+
+log = logging.getLogger(__name__)
 
 if TYPE_CHECKING:
     from needlesim.scene import Scene
@@ -501,6 +504,9 @@ class OMPLPlanner:
             finally:
                 problem.release()
         elapsed = time.perf_counter() - began
+        log.debug("%s: OMPL %s returned %s after %.2f s of %g s: %d propagations, %d collision checks, "
+                  "%d states in the path", self.name, self.algorithm, status_name, solve_time, config.time_limit,
+                  problem.propagations, problem.collision_checks, len(states))
         info = {
             "algorithm": self.algorithm, "ompl_status": status_name, "seed": config.seed,
             "time_limit": config.time_limit, "solve_time": solve_time,

@@ -166,11 +166,12 @@ def slice_views(
                        color="white", fontsize=11)
     handles = [Patch(color=style.structure_color(name)[:3], label=name) for name in ("ventricle", "vessel", "tumor")]
     handles += [Line2D([], [], color=color[:3], lw=2.6, label=name) for name, _, color in paths]
-    figure.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.0), ncol=len(handles),
+    handles += _marker_handles(Line2D, float(slab_mm), style.target_radius, target_plot is not None, bool(paths))
+    figure.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.0), ncol=min(len(handles), 7),
                   frameon=False, labelcolor="white", fontsize=10)
     default_title = f"Slices through ({center[0]:.0f}, {center[1]:.0f}, {center[2]:.0f}) mm"
     figure.suptitle(title or default_title, color="white", fontsize=13)
-    figure.tight_layout(rect=(0, 0.08, 1, 0.96))
+    figure.tight_layout(rect=(0, 0.12, 1, 0.96))
     with atomic_output(out_path) as tmp:
         figure.savefig(tmp, format="png", dpi=100, facecolor="black")
     return out_path
@@ -238,6 +239,22 @@ def _draw_path(axes: Any, view: SliceView, points: np.ndarray, color: Any, plane
     axes.plot(np.where(near, h, np.nan), np.where(near, v, np.nan), color=rgb, lw=2.6)
     axes.plot(h[:1], v[:1], "o", color=rgb, ms=5)
     axes.plot(h[-1:], v[-1:], "^", color=rgb, ms=7, mec="white", mew=0.8)
+
+
+def _marker_handles(line: Any, slab_mm: float, target_radius: float, target: bool, paths: bool) -> list[Any]:
+    """Legend entries of the markers :func:`_draw_path` and :func:`_draw_target` draw."""
+    handles = []
+    if paths:
+        handles += [
+            line([], [], color="white", lw=2.6, label=f"path within {slab_mm / 2:g} mm of the slice"),
+            line([], [], color="white", lw=1.0, ls="--", label="path projected"),
+            line([], [], marker="o", ls="none", color="white", ms=5, label="entry"),
+            line([], [], marker="^", ls="none", color="white", ms=7, label="tip"),
+        ]
+    if target:
+        handles.append(line([], [], marker="+", ls=":", color="white", ms=9, lw=1.0,
+                            label=f"target (+) and its {target_radius:g} mm sphere"))
+    return handles
 
 
 def _draw_target(axes: Any, view: SliceView, target: np.ndarray, radius: float) -> None:

@@ -41,7 +41,8 @@ class ViewerConfig:
         show_brain: draw the brain surface (translucent).
         clip_to_brain: drop obstacle triangles outside the brain mask.
         max_megabytes: refuse to write a page larger than this (MB).
-        width, height: the figure's initial size in pixels.
+        width, height: the figure's size in pixels; None (the default): the figure fills the
+            browser window and follows its size (a responsive page).
         points_per_step: path samples per 5 mm step (hover readouts along the path).
     """
 
@@ -49,8 +50,8 @@ class ViewerConfig:
     show_brain: bool = True
     clip_to_brain: bool = True
     max_megabytes: float = 50.0
-    width: int = 1000
-    height: int = 750
+    width: int | None = None
+    height: int | None = None
     points_per_step: int = 4
 
     def __post_init__(self) -> None:
@@ -60,6 +61,10 @@ class ViewerConfig:
             raise ValueError(f"max_megabytes must be > 0, got {self.max_megabytes!r}")
         if int(self.points_per_step) < 1:
             raise ValueError(f"points_per_step must be >= 1, got {self.points_per_step!r}")
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if value is not None and int(value) < 100:
+                raise ValueError(f"{name} must be None (fill the window) or >= 100 pixels, got {value!r}")
 
 
 def check_plan_in_scene(scene: Any, plan: Any, name: str, tolerance_mm: float = 5.0) -> None:
@@ -170,7 +175,7 @@ def build_figure(
     figure.update_layout(
         title=dict(text=f"{html.escape(title)}<br><sup>drag to rotate, scroll to zoom, hover a path for its "
                         "depth and clearance</sup>", font=dict(color="white")),
-        width=int(config.width), height=int(config.height), paper_bgcolor="rgb(12,12,16)",
+        **_size(config), paper_bgcolor="rgb(12,12,16)",
         margin=dict(l=0, r=0, t=60, b=0),
         legend=dict(font=dict(color="white", size=12), bgcolor="rgba(0,0,0,0.5)", itemclick="toggle",
                     x=0.76, y=0.98, xanchor="left", yanchor="top",
@@ -183,6 +188,13 @@ def build_figure(
         ),
     )
     return figure, sum(mesh.n_faces for mesh in meshes)
+
+
+def _size(config: ViewerConfig) -> dict[str, Any]:
+    """The layout's size: fixed pixels, or autosize to the page (the viewer's default)."""
+    if config.width is None or config.height is None:
+        return dict(autosize=True)
+    return dict(width=int(config.width), height=int(config.height))
 
 
 def _initial_eye(plans: Sequence[Any]) -> dict[str, float]:
@@ -223,7 +235,8 @@ _PROJECTION_SCRIPT = """
     var pre = document.getElementById('needlesim-projection');
     if (!pre) { pre = document.createElement('pre'); pre.id = 'needlesim-projection'; pre.style.display = 'none';
                 document.body.appendChild(pre); }
-    pre.textContent = JSON.stringify({width: window.innerWidth, height: window.innerHeight, paths: paths});
+    pre.textContent = JSON.stringify({width: window.innerWidth, height: window.innerHeight,
+                                      plot: [gd.clientWidth, gd.clientHeight], title: document.title, paths: paths});
   }
   gd.on('plotly_relayout', record);
   setTimeout(record, 100);
@@ -231,13 +244,21 @@ _PROJECTION_SCRIPT = """
 """
 
 
-def viewer_html(figure: Any) -> str:
-    """The complete offline HTML page of ``figure`` (plotly.js embedded, no external scripts)."""
+_PAGE_STYLE = "<style>html, body {margin: 0; height: 100%; overflow: hidden; background: rgb(12,12,16);}</style>"
+"""The page fills the window: no body margin, no scroll bars, the figure's background behind it."""
+
+
+def viewer_html(figure: Any, page_title: str = "needlesim viewer") -> str:
+    """The complete offline HTML page of ``figure`` (plotly.js embedded, no external scripts),
+    titled ``page_title``. A figure without a fixed size fills the window and follows it."""
     # lazy: plotly is heavy; loaded only for the HTML viewer and report
     import plotly.io as pio
 
-    return pio.to_html(figure, include_plotlyjs=True, full_html=True, post_script=_PROJECTION_SCRIPT,
-                       config={"displaylogo": False, "responsive": False})
+    page = pio.to_html(figure, include_plotlyjs=True, full_html=True, post_script=_PROJECTION_SCRIPT,
+                       config={"displaylogo": False, "responsive": True}, default_width="100%",
+                       default_height="100vh")
+    head = f"<head><title>{html.escape(page_title)}</title>{_PAGE_STYLE}"
+    return page.replace("<head>", head, 1)
 
 
 def write_viewer(
@@ -263,7 +284,7 @@ def write_viewer(
     for plan, name in zip(plans, names):
         check_plan_in_scene(scene, plan, name)
     figure, triangles = build_figure(scene, plans, config, title)
-    page = viewer_html(figure)
+    page = viewer_html(figure, title)
     megabytes = len(page.encode("utf-8")) / 1e6
     if megabytes > float(config.max_megabytes):
         per_triangle = max(_BYTES_PER_TRIANGLE, (megabytes - 5.0) * 1e6 / max(triangles, 1))

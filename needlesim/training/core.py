@@ -249,6 +249,9 @@ def train(opts: RunOptions) -> RunResult:
     out = Path(opts.out)
     needle = envs.is_needle_env(cfg.env_id)
     env = envs.make_vec_env(cfg, opts.train_scenes if needle else None, opts.seed)
+    log.debug("train: %s on %s (%d scene files), %d envs, observation %s, seed %d, device %s, %d steps to %s",
+              cfg.algo, cfg.env_id, len(opts.train_scenes), env.num_envs, cfg.observation, opts.seed, opts.device,
+              cfg.n_timesteps, out)
     if needle:
         envs.preload_scenes(env, opts.progress, "loading training scenes")
     env_cfg = envs.env_config(cfg).to_dict() if needle else None
@@ -285,6 +288,8 @@ def train(opts: RunOptions) -> RunResult:
                     log_interval=1 if cfg.algo == "ppo" else 10, progress_bar=False)
     wall = time.perf_counter() - t0
     done_steps = model.num_timesteps - start
+    log.debug("train: %d steps in %.1f s (%.0f steps/s), %d episodes, success %s over the last 100",
+              done_steps, wall, done_steps / wall if wall > 0 else 0.0, stats.total_episodes, stats.mean("success"))
     if not finishing:
         save_checkpoint(model, out / "checkpoints")
     summary: dict[str, Any] = {
