@@ -49,6 +49,7 @@ __all__ = [
     "shortest_sphere_reach",
     "solvability",
     "sphere_points",
+    "step_reach_gap",
     "turning_gap",
 ]
 
@@ -62,6 +63,9 @@ _SPHERE_SAMPLES = 600
 _REACH_MARGIN = 1.0
 """mm added to the insertion bound before the sampled shortest reach proves anything: the
 sphere's true minimum lies between samples at most ~0.4 mm away (at 5 mm radius)."""
+
+_STEP_TOLERANCE = 1e-6
+"""mm of rounding slack before the whole-step test proves anything (the test is exact)."""
 
 ORACLE_CELL_VOXELS = 2
 """Default grid cell of the connectivity test used by planners, the evaluation and the
@@ -185,6 +189,65 @@ def reach_lengths(position: np.ndarray, direction: np.ndarray, targets: np.ndarr
     return lengths
 
 
+def _arc_distance(px: float, py: float, cx: float, cy: float, radius: float, lo: float, hi: float) -> float:
+    """Distance from (px, py) to the arc of the circle (cx, cy, radius) between the angles
+    ``lo`` <= ``hi`` (radians, about the centre, within (-pi, pi])."""
+    angle = math.atan2(py - cy, px - cx)
+    if lo <= angle <= hi:
+        return abs(math.hypot(px - cx, py - cy) - radius)
+    return min(math.hypot(px - cx - radius * math.cos(a), py - cy - radius * math.sin(a)) for a in (lo, hi))
+
+
+def step_reach_gap(position: Sequence[float], direction: Sequence[float], target: Sequence[float], kappa: float,
+                   length: float) -> float:
+    """Distance (mm) from ``target`` to the set where a path of exactly ``length`` mm can end.
+
+    The path leaves ``position`` along unit ``direction`` with curvature at most ``kappa``
+    everywhere; ``length * kappa`` must not exceed 2 (the
+    turning torus then spans every distance the end point can have). Its end point ``p`` (offset ``v`` from
+    the start, angle ``theta`` from ``direction``) satisfies two classical bounds:
+
+    - Schur's comparison theorem: ``|v|`` is at least the chord of the circular arc of the
+      same length, ``2 sin(kappa L / 2) / kappa``, and at most ``L``;
+    - the turning torus (:func:`turning_gap`): ``p`` is not strictly inside it, which on the
+      sphere ``|v| = rho`` means ``sin(theta) <= rho kappa / 2``; the tip's heading stays
+      within ``kappa L <= pi`` of ``direction``, so ``p`` lies ahead (``theta <= pi / 2``).
+
+    The set is symmetric about the start axis, so the distance is taken in the target's
+    meridian half-plane (ahead, sideways >= 0), exactly. A target sphere of radius ``r``
+    holds no end point of a path of this length when the value exceeds ``r``.
+    """
+    vx, vy, vz = (target[0] - position[0], target[1] - position[1], target[2] - position[2])
+    ahead = vx * direction[0] + vy * direction[1] + vz * direction[2]
+    side = math.sqrt(max(vx * vx + vy * vy + vz * vz - ahead * ahead, 0.0))
+    if kappa <= 0.0:
+        return math.hypot(ahead - length, side)
+    if length * kappa > 2.0 + 1e-12:
+        raise ValueError(f"step_reach_gap needs length * kappa <= 2, got {length:g} * {kappa:g}")
+    big = 1.0 / kappa
+    chord = 2.0 * big * math.sin(0.5 * kappa * length)
+    rho, theta = math.hypot(ahead, side), math.atan2(side, ahead)
+    if chord <= rho <= length and theta <= 0.5 * math.pi and math.sin(theta) <= 0.5 * rho * kappa:
+        return 0.0
+    inner, outer = 0.5 * kappa * length, math.asin(min(1.0, 0.5 * kappa * length))
+    # The torus arc between the polar radii chord and length: angles about its centre (0, big).
+    lo = math.atan2(chord * math.sin(inner) - big, chord * math.cos(inner))
+    hi = math.atan2(length * math.sin(outer) - big, length * math.cos(outer))
+    axis = math.hypot(ahead - min(max(ahead, chord), length), side)
+    return min(axis, _arc_distance(ahead, side, 0.0, 0.0, chord, 0.0, inner),
+               _arc_distance(ahead, side, 0.0, 0.0, length, 0.0, outer),
+               _arc_distance(ahead, side, 0.0, big, big, lo, hi))
+
+
+def whole_step_gaps(position: Sequence[float], direction: Sequence[float], target: Sequence[float], kappa: float,
+                    step_length: float, budget: float) -> list[tuple[float, float]]:
+    """``(length, gap)`` for every insertion of a whole number of steps up to ``budget`` mm:
+    :func:`step_reach_gap` of each length ``k * step_length``, k = 1, 2, ...."""
+    steps = int(math.floor(budget / step_length + 1e-9))
+    return [(k * step_length, step_reach_gap(position, direction, target, kappa, k * step_length))
+            for k in range(1, steps + 1)]
+
+
 def sphere_points(centre: np.ndarray, radius: float, n: int = 96) -> np.ndarray:
     """``n`` points spread evenly over a sphere's surface (Fibonacci lattice), (n, 3) mm."""
     return np.asarray(centre, dtype=np.float64) + radius * sphere_directions(n)
@@ -221,7 +284,7 @@ class Solvability:
             near an obstacle, or the grid test could not run).
         reason: one sentence saying which test decided, with its numbers.
         test: the deciding test: ``"start"``, ``"target"``, ``"distance"``, ``"torus"``,
-            ``"curvature"``, ``"connectivity"``, ``"corridor"`` or ``"grid"``.
+            ``"curvature"``, ``"steps"``, ``"connectivity"``, ``"corridor"`` or ``"grid"``.
     """
 
     status: str
@@ -278,6 +341,7 @@ def solvability(
     max_insertion: float = 150.0,
     cell_voxels: int = ORACLE_CELL_VOXELS,
     connectivity: bool = True,
+    whole_steps: bool = True,
 ) -> Solvability:
     """Is the target sphere reachable from ``pose`` in ``scene``? (see :class:`Solvability`).
 
@@ -298,12 +362,18 @@ def solvability(
             voxels; 2 (default) or more: coarser cells, faster and weaker, still sound).
         connectivity: run the grid test (False: only the closed-form tests; a passing
             problem is then ``"unknown"``).
+        whole_steps: success needs the tip inside the sphere after a whole number of steps
+            (the validator's rule, :func:`needlesim.validation.validate_plan`), so a sphere
+            that only paths of other lengths end in is unreachable (:func:`step_reach_gap`).
+            False: any path length counts (the environment's rule, which ends an episode
+            when the arc enters the sphere mid-step).
 
     Tests, in order (the first that fails decides ``"unreachable"``): the start lies in
     the volume and not inside an obstacle; the target centre lies in the volume; the sphere
     is within the insertion bound in a straight line; it is not wholly inside the start's
     turning torus; its shortest curvature-bounded path (obstacles ignored) is not longer
-    than the bound (+ 1 mm for sphere sampling); and the connectivity test.
+    than the bound (+ 1 mm for sphere sampling); with ``whole_steps``, some whole number of
+    steps can end inside the sphere (test ``"steps"``); and the connectivity test.
     """
 
     start = _as_pose(pose)
@@ -345,6 +415,13 @@ def solvability(
         return Solvability("unreachable", f"the shortest curvature-bounded path into the target sphere is "
                            f"{reach:.1f} mm (obstacles ignored), more than the insertion bound of {budget:g} mm",
                            "curvature")
+    if whole_steps and (kappa == 0 or budget * kappa <= 2.0) and gap > 0:
+        gaps = whole_step_gaps(position.tolist(), direction.tolist(), centre.tolist(), kappa, step_length, budget)
+        length, nearest = min(gaps, key=lambda item: item[1])
+        if nearest > target_radius + _STEP_TOLERANCE:
+            return Solvability("unreachable", f"no whole number of {step_length:g} mm steps ends inside the target "
+                               f"sphere: after {length:g} mm, the nearest, the tip ends at least "
+                               f"{nearest - target_radius:.2f} mm outside it (obstacles ignored)", "steps")
     if not connectivity:
         return Solvability("unknown", "the closed-form tests passed; the connectivity test was not run", "grid")
     return _connectivity(scene, position, direction, centre, target_radius=target_radius,
@@ -535,13 +612,15 @@ def obstacle_fields(scene: "Scene", needle_radius: float) -> tuple[np.ndarray, n
 def cached_solvability(scene: "Scene", pose: Any, target: Sequence[float] | np.ndarray, *,
                        target_radius: float = 5.0, needle_radius: float = 0.0, kappa: float = DEFAULT_KAPPA,
                        step_length: float = DEFAULT_STEP_LENGTH, max_insertion: float = 150.0,
-                       cell_voxels: int = ORACLE_CELL_VOXELS, connectivity: bool = True) -> Solvability:
+                       cell_voxels: int = ORACLE_CELL_VOXELS, connectivity: bool = True,
+                       whole_steps: bool = True) -> Solvability:
     """:func:`solvability` memoised on the scene (keyed by pose, target and every option), so
     the entry search, the planner it calls and the evaluation judge a problem once."""
     start = _as_pose(pose)
     options = {"target_radius": float(target_radius), "needle_radius": float(needle_radius), "kappa": float(kappa),
                "step_length": float(step_length), "max_insertion": float(max_insertion),
-               "cell_voxels": int(cell_voxels), "connectivity": bool(connectivity)}
+               "cell_voxels": int(cell_voxels), "connectivity": bool(connectivity),
+               "whole_steps": bool(whole_steps)}
     key = ("needlesim.reachability.solvability", tuple(start.as_array().round(9).tolist()),
            tuple(np.asarray(target, dtype=np.float64).round(9).tolist()), tuple(sorted(options.items())))
     return scene.cached(key, lambda: solvability(scene, start, target, **options))

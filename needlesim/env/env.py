@@ -271,7 +271,7 @@ class NeedleSteeringEnv(gym.Env):
             verdicts[ij] = solvability(
                 scene, centre, target, target_radius=config.target_radius, needle_radius=config.needle_radius,
                 kappa=config.kappa, step_length=config.step_length, max_insertion=config.max_insertion,
-                cell_voxels=4).open
+                cell_voxels=4, whole_steps=False).open  # the episode ends when the arc enters the sphere
         return bool(verdicts[ij])
 
     # ------------------------------------------------------------------ pickling
