@@ -10,6 +10,13 @@ tables, statistics, plots and report from an existing ``plans.csv``. The solvabi
 oracle's verdict on every problem is written to ``oracle.csv``; the report gives success
 against the problems it leaves open.
 
+``--protocol open`` keeps the fixed-start protocol but draws, per scene, the first starts of
+the paper's start region that the oracle does not prove unsolvable
+(:mod:`needlesim.evaluation.open_protocol`; ``screening.csv`` says how many each scene has);
+``--quick`` uses it, so its few problems can be solved::
+
+    needlesim evaluate --protocol open --scenes test --out results/open
+
 ``--protocol entry`` runs the entry-search protocol instead
 (:mod:`needlesim.evaluation.entry_protocol`): per scene, every planner searches the entry
 region (``--entry-region``, ``--entry-cone``, ``--candidates``) and returns its best plan::
@@ -38,6 +45,13 @@ log = logging.getLogger(__name__)
 DEFAULT_PLANNERS = ("rrt", "ddpg", "sac", "ppo", "straight")
 DEFAULT_SEED = 2023
 QUICK = {"scenes": "test:2", "starts_per_scene": 2, "rrt_time_limit": 2.0}
+PROTOCOLS = ("paper", "open", "entry")
+
+
+def protocol_of(args: argparse.Namespace) -> str:
+    """The protocol a run uses: ``--protocol``, else ``open`` with ``--quick``, else ``paper``."""
+    chosen = getattr(args, "protocol", None)
+    return chosen or ("open" if getattr(args, "quick", False) else "paper")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -71,13 +85,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="plans that enter the metric tables and tests (default: successful ones; "
                              "common: only problems every planner solved)")
     parser.add_argument("--quick", action="store_true",
-                        help="smoke test: 2 test scenes x 2 starts, RRT limit 2 s (explicit flags win)")
+                        help="smoke test: 2 test scenes x 2 open starts (--protocol open), RRT limit 2 s "
+                             "(explicit flags win)")
     parser.add_argument("--out", required=True, help="results folder")
     parser.add_argument("--no-save-plans", action="store_true", help="do not write each plan as JSON")
     parser.add_argument("--report-only", action="store_true", help="only rebuild the outputs from plans.csv")
-    parser.add_argument("--protocol", default="paper", choices=("paper", "entry"),
-                        help="paper: fixed starts (section IV, default); entry: every planner searches the entry "
-                             "region of each scene and returns its best plan")
+    parser.add_argument("--protocol", default=None, choices=PROTOCOLS,
+                        help="paper: fixed starts (section IV, default); open: fixed starts the solvability oracle "
+                             "does not prove unsolvable (default with --quick); entry: every planner searches the "
+                             "entry region of each scene and returns its best plan")
+    parser.add_argument("--open-candidates", type=int, default=None, metavar="N",
+                        help="--protocol open: candidate starts looked at per scene before it counts as short "
+                             "(default 2000)")
     parser.add_argument("--entry-region", default="paper", metavar="paper|tumor-side|x0,x1,y0,y1",
                         help="--protocol entry: the entry region (default: the paper's)")
     parser.add_argument("--entry-cone", type=float, default=0.0, metavar="DEG",
@@ -173,9 +192,14 @@ def command_line(args: argparse.Namespace) -> str:
         words += ["--side", args.side]
     if args.population != "success":
         words += ["--population", args.population]
-    if getattr(args, "protocol", "paper") != "paper":
-        words += ["--protocol", args.protocol, "--entry-region", str(args.entry_region),
+    protocol = protocol_of(args)
+    if protocol == "entry":
+        words += ["--protocol", protocol, "--entry-region", str(args.entry_region),
                   "--entry-cone", f"{args.entry_cone:g}", "--candidates", str(args.candidates)]
+    elif protocol == "open" and getattr(args, "protocol", None):
+        words += ["--protocol", protocol]
+    if getattr(args, "open_candidates", None) is not None:
+        words += ["--open-candidates", str(args.open_candidates)]
     for flag in ("quick", "no_save_plans", "no_progress", "report_only"):
         if getattr(args, flag):
             words.append(f"--{flag.replace('_', '-')}")
@@ -269,6 +293,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
     # lazy: keeps `needlesim --help` fast (loads FCL, trimesh, scipy, pandas)
     from needlesim.evaluation.oracle import load_or_compute_verdicts, read_verdicts
     from needlesim.evaluation.problems import load_or_draw_starts, problems_from_starts
+    from needlesim.evaluation.open_protocol import read_screening, shortfall_lines
     from needlesim.evaluation.report import ReportConfig, write_outputs
     from needlesim.evaluation.runner import ResultStore, RunConfig, default_workers, make_tasks, run_tasks
 
@@ -278,7 +303,10 @@ def run_evaluate(args: argparse.Namespace) -> int:
     out = check_output_dir(args.out, "--out")
     if args.workers is not None and args.workers < 0:
         raise ValueError(f"--workers must be >= 0, got {args.workers}")
-    entry_protocol = getattr(args, "protocol", "paper") == "entry"
+    protocol = protocol_of(args)
+    entry_protocol = protocol == "entry"
+    if args.open_candidates is not None and protocol != "open":
+        raise ValueError("--open-candidates applies only to --protocol open")
     results_file = "entry.csv" if entry_protocol else "plans.csv"
     if args.report_only and not (out / results_file).is_file():
         raise ValueError(f"--report-only: {out} holds no {results_file} to report on")
@@ -297,9 +325,17 @@ def run_evaluate(args: argparse.Namespace) -> int:
         specs = planner_specs(names, rrt_time_limit=limit, seed=args.seed, options=args.planner_option)
         specs = _buildable(specs, explicit=args.planners is not None)
         paths = scene_paths(scenes)
-        starts = load_or_draw_starts(out / "starts.csv", paths, starts_n, args.seed, side=args.side)
+        extra: dict[str, Any] = {}
+        if protocol == "open":
+            screening = _open_screening(args, out, paths, starts_n)
+            starts = screening.starts
+            extra = {"protocol": "open", "open_screening": _screening_record(screening)}
+        else:
+            if (out / "screening.csv").exists():
+                raise ValueError(f"{out} holds a --protocol open run (screening.csv); use another --out folder")
+            starts = load_or_draw_starts(out / "starts.csv", paths, starts_n, args.seed, side=args.side)
         tasks = make_tasks(specs, problems_from_starts(starts))
-        log.info("needlesim evaluate: %d planner(s) x %d scene(s) x %d start(s) = %d plans -> %s",
+        log.info("needlesim evaluate: %d planner(s) x %d scene(s) x up to %d start(s) = %d plans -> %s",
                  len(specs), len(paths), starts_n, len(tasks), out)
         try:
             summary = run_tasks(tasks, out, RunConfig(workers=workers, ray_address=args.ray_address,
@@ -310,16 +346,47 @@ def run_evaluate(args: argparse.Namespace) -> int:
             return 2
         print(summary.describe(), flush=True)
         _append_run(out, {**info, "planners": [asdict(s) for s in specs], "scenes": len(paths),
-                          "starts_per_scene": starts_n, "summary": asdict(summary)})
+                          "starts_per_scene": starts_n, **extra, "summary": asdict(summary)})
         load_or_compute_verdicts(out / "oracle.csv", problems_from_starts(starts), progress=not args.no_progress)
     plans = ResultStore(out / "plans.csv").load()
     oracle = read_verdicts(out / "oracle.csv") if (out / "oracle.csv").exists() else None
+    notes = tuple(shortfall_lines(read_screening(out / "screening.csv"))) if (out / "screening.csv").exists() else ()
     written = write_outputs(plans, out, ReportConfig(population=args.population, provenance=_provenance_lines(out),
-                                                     oracle=oracle))
+                                                     oracle=oracle, problem_notes=notes))
     errors = int((plans["status"] == "error").sum())
     print(f"wrote {len(written)} files; report: {written['report_md']}"
           + (f"; {errors} plan(s) ended in an error (re-run to retry)" if errors else ""))
     return 0
+
+
+def _open_screening(args: argparse.Namespace, out: Path, paths: list[str], per_scene: int) -> Any:
+    """``--protocol open``: the screened starts (:func:`~needlesim.evaluation.open_protocol.load_or_screen`);
+    warns about every scene short of open starts and refuses a run with none at all."""
+    # lazy: keeps `needlesim --help` fast (loads FCL, trimesh, scipy, pandas)
+    from needlesim.evaluation.open_protocol import DEFAULT_MAX_CANDIDATES, load_or_screen
+
+    candidates = DEFAULT_MAX_CANDIDATES if args.open_candidates is None else args.open_candidates
+    if candidates < per_scene:
+        raise ValueError(f"--open-candidates must be >= the starts per scene ({per_scene}), got {candidates}")
+    screening = load_or_screen(out, paths, per_scene, args.seed, side=args.side, max_candidates=candidates,
+                               progress=not args.no_progress)
+    for row in screening.short.itertuples():
+        log.warning("needlesim evaluate --protocol open: scene %s has %d of %d open starts%s", row.scene_id,
+                    int(row.kept), per_scene, f" ({row.note})" if row.note else "")
+    if not len(screening.starts):
+        raise ValueError(f"--protocol open: none of the {len(paths)} scene(s) has a start in its start region (side "
+                         f"{args.side}) that the solvability oracle leaves open, among {candidates} candidates each; "
+                         f"see {out / 'screening.csv'}")
+    return screening
+
+
+def _screening_record(screening: Any) -> dict[str, Any]:
+    """What ``run.json`` records of the open protocol's screening."""
+    short = screening.short
+    return {"problems": int(len(screening.starts)), "scenes": int(len(screening.screening)),
+            "candidates": int(screening.screening["candidates"].sum()),
+            "short_scenes": [{"scene_id": r.scene_id, "kept": int(r.kept), "shortfall": int(r.shortfall),
+                              "note": r.note} for r in short.itertuples()]}
 
 
 def _run_entry(args: argparse.Namespace, out: Path, info: dict[str, Any], names: list[str]) -> int:

@@ -44,6 +44,8 @@ class ReportConfig:
         oracle: the solvability oracle's per-problem verdicts (``oracle.csv``,
             :mod:`needlesim.evaluation.oracle`), or None; with them the success table gains
             ``open_*`` columns (problems the oracle does not prove unsolvable).
+        problem_notes: lines about how the problems were drawn (the open protocol's
+            screening and per-scene shortfalls), printed under the problem count.
     """
 
     population: str = "success"
@@ -52,6 +54,7 @@ class ReportConfig:
     provenance: tuple[str, ...] = field(default_factory=tuple)
     example_viewers: int = 3
     oracle: Any = None
+    problem_notes: tuple[str, ...] = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
         if self.population not in POPULATIONS:
@@ -227,7 +230,8 @@ def _report_text(plans: pd.DataFrame, rows: pd.DataFrame, order: Sequence[str], 
             f"- metric tables and tests use the **{config.population}** plans ({len(rows)} rows); success rates "
             "use every row",
             "- paper: 68 test volumes x 10 starts = 680 trajectories per planner "
-            "(FNPG-NH, section IV, Tables I-V)", ""]
+            "(FNPG-NH, section IV, Tables I-V)",
+            *[f"- {line}" for line in config.problem_notes], ""]
     per_problem = _reachable_mask(plans).groupby([plans["scene_id"], plans["start_index"]]).first()
     reachable_problems, problems = int(per_problem.sum()), len(per_problem)
     task = PAPER_TASK
