@@ -46,8 +46,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     source.add_argument("--compare", nargs="+", metavar="PLAN", help="plan JSONs to compare in one PNG")
     render.add_argument("--out", required=True, help="output: .mp4 or .gif (video) or .png")
     render.add_argument("--start", nargs=3, type=float, metavar=("X", "Y", "Z"),
-                        help="--planner start point, scene mm (default: drawn from the paper's start region, "
-                             "the first of 64 draws that can reach the target)")
+                        help="--planner start point, scene mm (default: the scene's 'start' landmark, else the "
+                             "first of 64 draws from the paper's start region that can reach the target)")
     render.add_argument("--seed", type=int, default=0, help="seed for drawing the start point (default 0)")
     render.add_argument("--model", help="trained policy file for sac/ppo/ddpg (sets model_path)")
     render.add_argument("--planner-option", action="append", default=[], metavar="KEY=VALUE",
@@ -77,8 +77,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                          help="planner names, e.g. ddpg ppo rrt sac")
     compare.add_argument("--out", required=True, help="output PNG")
     compare.add_argument("--start", nargs=3, type=float, metavar=("X", "Y", "Z"),
-                         help="start point, scene mm (default: drawn from the scene's start region, the first "
-                              "of 64 draws that can reach the target)")
+                         help="start point, scene mm (default: the scene's 'start' landmark, else the first of "
+                              "64 draws from the scene's start region that can reach the target)")
     compare.add_argument("--seed", type=int, default=0, help="seed for drawing the start point (default 0)")
     compare.add_argument("--planner-option", action="append", default=[], metavar="KEY=VALUE",
                          help="planner config field, KEY=VALUE for all or NAME.KEY=VALUE for one (rrt.time_limit=5)")
