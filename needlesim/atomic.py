@@ -16,8 +16,12 @@ __all__ = [
     "atomic_write_text",
     "check_output_dir",
     "check_output_file",
+    "exclusive_folder",
     "remove_stray_temporaries",
 ]
+
+LOCK_NAME = ".needlesim.lock"
+"""The lock file :func:`exclusive_folder` holds in an output folder."""
 
 
 
@@ -175,3 +179,36 @@ def check_output_dir(path: str | os.PathLike[str], arg_name: str) -> Path:
         raise ValueError(f"{arg_name} {path} is a file, not a folder")
     _check_creatable(path, path, arg_name)
     return path
+
+
+@contextlib.contextmanager
+def exclusive_folder(folder: str | os.PathLike[str], arg_name: str) -> Iterator[Path]:
+    """Hold an exclusive advisory lock (``fcntl.flock``) on ``folder`` (created if missing) while
+    a run writes into it; a second run on the same folder is refused at once.
+
+    The lock is the kernel's: it is released when the holder exits, even when killed, so a
+    stale lock file never blocks a later run.
+
+    Raises:
+        ValueError: naming ``arg_name`` when another process holds the folder.
+    """
+    import fcntl  # lazy: fcntl is POSIX-only
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / LOCK_NAME, "a+", encoding="ascii") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            holder = handle.read().strip() or "?"
+            raise ValueError(f"{arg_name} {folder} is in use by another run (pid {holder}); wait for it to "
+                             "finish (re-running then continues its work) or choose another folder") from None
+        try:
+            handle.seek(0)
+            handle.truncate()
+            handle.write(str(os.getpid()))
+            handle.flush()
+            yield folder
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)

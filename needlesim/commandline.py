@@ -14,17 +14,39 @@ Modules log through ``logging.getLogger(__name__)``; :func:`configure_logging` s
 ``needlesim`` and ``training`` loggers to stderr (results stay on stdout, so
 ``needlesim ... > out.txt`` holds only results). :func:`run_cli` turns a ``BrokenPipeError``
 (``needlesim ... | head``) into exit code 141 without a traceback, like ``cat``.
+
+One error rule for every command (:func:`run_command`): a needlesim error (``ValueError``,
+``OSError``: bad input, a missing or malformed file) is printed as one ``error:`` line naming
+the argument or file, exit code 2; Ctrl-C exits 130; any other exception is a bug and is
+printed with its traceback and a request to report it, exit code 1.
+
+Counts and rates take :func:`bounded_int` / :func:`bounded_float` as their argparse ``type``:
+a value outside ``[low, high]`` (or NaN/infinite) is a usage error (exit 2) naming the flag
+and its range, which the flag's ``--help`` states too.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
 import sys
+import traceback
 from typing import Callable
 
-__all__ = ["LOGGERS", "apply_common_options", "common_options", "configure_logging", "run_cli", "show_progress"]
+__all__ = ["LOGGERS", "USER_ERRORS", "apply_common_options", "bounded_float", "bounded_int", "common_options",
+           "configure_logging", "run_cli", "run_command", "show_progress"]
+
+USER_ERRORS: tuple[type[Exception], ...] = (ValueError, OSError)
+"""Exceptions that mean bad input (a wrong option, a missing, unreadable or malformed file, an
+output path that is a folder): printed as one ``error:`` line with exit code 2. Anything else
+(a TypeError, an AttributeError, a library's RuntimeError) is a bug and surfaces with its
+traceback."""
+
+EXIT_USAGE = 2
+EXIT_BUG = 1
+EXIT_INTERRUPTED = 130
 
 LOGGERS = ("needlesim", "training")
 """Loggers the command line configures (every module logs below one of them)."""
@@ -90,6 +112,89 @@ def apply_common_options(args: argparse.Namespace) -> argparse.Namespace:
 def show_progress(args: argparse.Namespace) -> bool:
     """Whether a handler should draw progress bars."""
     return not (getattr(args, "no_progress", False) or getattr(args, "quiet", 0))
+
+
+def run_command(command: str, handler: Callable[[], int]) -> int:
+    """Run one command's ``handler`` under the error rule of the module docstring.
+
+    ``command`` names it in messages (``"needlesim plan"``). Returns the exit code.
+    """
+    logger = logging.getLogger("needlesim")
+    try:
+        return int(handler() or 0)
+    except BrokenPipeError:
+        raise  # an OSError, but not bad input: run_cli exits 141 without a traceback
+    except USER_ERRORS as error:
+        message = " ".join(str(error).split()) or type(error).__name__
+        logger.error("%s: error: %s", command, message)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        logger.error("%s: interrupted", command)
+        return EXIT_INTERRUPTED
+    except Exception:  # noqa: BLE001 - the one place a bug is reported as one
+        sys.stderr.write(traceback.format_exc())
+        logger.error("%s: internal error: this is a bug in needlesim %s, not a problem with your input; "
+                     "please report it with the traceback above and the command line", command, _version())
+        return EXIT_BUG
+
+
+def _version() -> str:
+    """The installed needlesim version (this module imports nothing of needlesim: layering)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("needlesim")
+    except PackageNotFoundError:
+        return "(not installed)"
+
+
+def _number_range(low: float | None, high: float | None) -> str:
+    if low is not None and high is not None:
+        return f"in [{low:g}, {high:g}]"
+    return f">= {low:g}" if low is not None else f"<= {high:g}"
+
+
+def bounded_int(low: int | None, high: int | None) -> Callable[[str], int]:
+    """An argparse ``type``: an integer in ``[low, high]`` (None: unbounded on that side).
+
+    Accepts ``1e3``-style spellings of whole numbers; refuses fractions, NaN and infinity.
+    """
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            try:
+                number = float(text)
+            except ValueError:
+                raise argparse.ArgumentTypeError(f"invalid integer {text!r}") from None
+            if not math.isfinite(number) or number != int(number):
+                raise argparse.ArgumentTypeError(f"invalid integer {text!r}") from None
+            value = int(number)
+        if (low is not None and value < low) or (high is not None and value > high):
+            raise argparse.ArgumentTypeError(f"{text} is out of range: must be an integer {_number_range(low, high)}")
+        return value
+
+    parse.__name__ = "integer"  # argparse names the type in "invalid integer value" messages
+    return parse
+
+
+def bounded_float(low: float | None, high: float | None, *, low_open: bool = False) -> Callable[[str], float]:
+    """An argparse ``type``: a finite number in ``[low, high]`` (``(low, high]`` with ``low_open``)."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"invalid number {text!r}") from None
+        too_low = low is not None and (value <= low if low_open else value < low)
+        if not math.isfinite(value) or too_low or (high is not None and value > high):
+            bound = _number_range(low, high).replace("[", "(", 1) if low_open else _number_range(low, high)
+            raise argparse.ArgumentTypeError(f"{text} is out of range: must be a finite number {bound}")
+        return value
+
+    parse.__name__ = "number"
+    return parse
 
 
 def run_cli(main: Callable[[], int]) -> int:

@@ -25,7 +25,7 @@ import trimesh
 
 from needlesim.atomic import atomic_output
 from needlesim.cropped_volume import CroppedVolume, CroppedVolumes
-from needlesim.scene_checks import check_scene_arrays, read_scene_arrays, validate_affine
+from needlesim.scene_checks import check_scene_arrays, check_target_landmark, read_scene_arrays, validate_affine
 from needlesim.labels import GOAL, LABEL_IDS, OBSTACLES, STRUCTURES, validate_labels
 
 __all__ = ["Scene", "mesh_from_mask", "scene_files", "validate_affine"]
@@ -209,6 +209,7 @@ class Scene:
             centroid = affine[:3, :3] @ centroid_voxel + affine[:3, 3]
             checked_landmarks.setdefault("tumor_centroid", centroid)
             checked_landmarks.setdefault("target", checked_landmarks["tumor_centroid"])
+        check_target_landmark(checked_landmarks, labels.shape, affine, "Scene.from_labels")
         json.dumps(dict(metadata or {}))  # fail early on metadata that cannot be saved
         return cls(labels, affine, checked_landmarks, checked_masks, metadata or {}, meshes)
 
@@ -349,6 +350,21 @@ class Scene:
             for index in np.nonzero(self.inside_structure(points, LABEL_IDS[name]))[0]:
                 found[index] = name
         return found
+
+    def target_obstacle(self, target: Any, what: str = "target") -> str | None:
+        """The obstacle a target centre (3,) mm lies inside (:meth:`obstacle_at`), or None.
+
+        Raises:
+            ValueError: naming ``what``, for a target that is not a finite (3,) point or lies
+                outside the volume (no plan can reach it).
+        """
+        point = np.asarray(target, dtype=np.float64).reshape(-1)
+        if point.shape != (3,) or not np.all(np.isfinite(point)):
+            raise ValueError(f"{what} must be a finite (3,) point in mm, got {np.asarray(target).tolist()}")
+        if not bool(self.inside_volume(point)[0]):
+            raise ValueError(f"{what} {np.round(point, 3).tolist()} mm lies outside the scene volume "
+                             f"{np.round(self.bounds, 1).tolist()} mm")
+        return self.obstacle_at(point)[0]
 
     def in_obstacle(self, points: np.ndarray) -> np.ndarray:
         """(N,) bool: whether each point (N, 3) lies inside an obstacle (ventricle or vessel)

@@ -4,12 +4,14 @@
 size limit allows: every member's ``.npy`` header (shape, dtype) is read and checked
 before its data. :func:`check_scene_arrays` then checks what a scene needs (shapes,
 dtypes, label ids, affine, finite landmarks, bit-packed masks of exactly the right length,
-finite mesh vertices, face indices in range) and whether each stored mesh agrees with the
-label volume it claims to describe. A malformed file is refused with a ``ValueError``
-naming the file and the array; a well-formed mesh whose surface strays more than one voxel
-from the labels' occupancy (or a structure without a mesh) is named for rebuilding, with a
-warning (``Scene.load`` rebuilds it from the labels by marching cubes, since the label
-volume is the scene's ground truth).
+finite mesh vertices, face indices in range, a 'target' landmark inside the volume) and
+whether each stored mesh is the surface of the label volume it claims to describe
+(:func:`mesh_strays`: closed and consistently oriented, faces within one voxel cell, within 2
+voxels of the labels' marching-cubes surface and covering it to 1.5 voxels). A malformed file
+is refused with a ``ValueError`` naming the file and the array; a well-formed mesh that is not
+the labels' surface (garbage faces, permuted vertex rows, a shifted or partial mesh, or a
+structure without a mesh) is named for rebuilding, with a warning (``Scene.load`` rebuilds it
+from the labels by marching cubes, since the label volume is the scene's ground truth).
 
 Size limit: a volume may claim at most :func:`max_voxels` voxels (default
 :data:`DEFAULT_MAX_VOXELS` = 2^28, 16 times the paper's 256^3 grid; about 1 GB per float32
@@ -36,6 +38,7 @@ __all__ = [
     "DEFAULT_MAX_VOXELS",
     "CheckedScene",
     "check_scene_arrays",
+    "check_target_landmark",
     "check_voxel_count",
     "max_voxels",
     "mesh_strays",
@@ -67,6 +70,19 @@ def validate_affine(affine: Any, name: str = "affine") -> np.ndarray:
     if abs(np.linalg.det(array[:3, :3])) < 1e-9:
         raise ValueError(f"{name} is singular (its 3x3 part has determinant ~0)")
     return array
+
+
+def check_target_landmark(landmarks: Mapping[str, np.ndarray], shape: tuple[int, ...], affine: np.ndarray,
+                          where: str) -> None:
+    """Raise ``ValueError`` when the ``"target"`` landmark (mm) lies outside the volume of
+    ``shape`` voxels (voxel -> mm ``affine``): no planner, environment or evaluation can use it."""
+    target = landmarks.get("target")
+    if target is None:
+        return
+    ijk = np.linalg.solve(affine, np.append(np.asarray(target, dtype=np.float64), 1.0))[:3]
+    if np.any(ijk < -0.5) or np.any(ijk > np.asarray(shape) - 0.5):
+        raise ValueError(f"{where}: the 'target' landmark {np.round(target, 3).tolist()} mm lies outside the "
+                         f"volume (voxel {np.round(ijk, 1).tolist()} of a {shape} grid)")
 
 
 def max_voxels() -> int:
@@ -226,41 +242,107 @@ def _mesh_arrays(content: Mapping[str, np.ndarray], name: str, where: str) -> tu
     return vertices.astype(np.float64), faces.astype(np.int64)
 
 
-def mesh_strays(mesh: Any, labels: np.ndarray, label: int, affine: np.ndarray, voxels: int) -> str | None:
-    """Why ``mesh`` does not describe the mask ``labels == label`` (``voxels`` voxels, voxel ->
-    mm ``affine``) to within one voxel (None if it does).
+MESH_VERTEX_TOLERANCE = 1.0
+"""Voxels: how far a mesh vertex may lie from the labels' surface (the 0.5 level of the mask's
+trilinear interpolant, where marching cubes puts its vertices)."""
 
-    Two tests. Every vertex must lie within one voxel of the mask's surface, the 0.5 level of
-    its trilinear interpolant (where marching cubes puts it): the occupancy at the vertex, at
-    the six points one voxel away along the axes and at the eight corners of the voxel-sized
-    cube around it must not all be on one side of 0.5. And
-    the enclosed volume must match the mask's voxel volume within the surface area times one
-    voxel edge.
+MESH_CELL_SPAN = 1.0
+"""Voxels: how far apart, along each voxel axis, two vertices of one face may lie (marching
+cubes keeps every face inside one voxel cell, so its spans are at most 1)."""
+
+MESH_COVER_TOLERANCE = 1.0
+"""Voxels: how far the centre of every boundary voxel of the labels (a labelled voxel with an
+unlabelled face neighbour) may lie from the nearest mesh vertex (0.5 for marching cubes)."""
+
+
+def _orientation_problem(faces: np.ndarray, n_vertices: int) -> str | None:
+    """Why ``faces`` do not form a closed, consistently oriented surface, or None.
+
+    Closed and consistently oriented: every directed edge ``a -> b`` of the faces is matched by
+    as many ``b -> a`` (each undirected edge is then used an even number of times, twice on a
+    manifold edge, four times where two voxels of the labels touch along an edge, which
+    marching cubes produces), so the surface bounds a volume and its normals agree.
     """
-    from scipy.ndimage import map_coordinates  # lazy: scipy is heavy; anatomy.io imports this module
+    if np.any(faces[:, 0] == faces[:, 1]) or np.any(faces[:, 1] == faces[:, 2]) or np.any(faces[:, 0] == faces[:, 2]):
+        return "some faces repeat a vertex"
+    heads, tails = faces.ravel(), faces[:, [1, 2, 0]].ravel()
+    forward = np.sort(heads * n_vertices + tails)
+    backward = np.sort(tails * n_vertices + heads)
+    if not np.array_equal(forward, backward):
+        unmatched = int(np.count_nonzero(forward != backward))
+        return (f"its faces do not form a closed, consistently oriented surface ({unmatched} of {len(forward)} "
+                "directed edges are not matched by a reversed one)")
+    return None
+
+
+def mesh_strays(mesh: Any, labels: np.ndarray, label: int, affine: np.ndarray, voxels: int) -> str | None:
+    """Why ``mesh`` is not the surface of the mask ``labels == label`` (``voxels`` voxels, voxel ->
+    mm ``affine``) to within the stated tolerances (None if it is).
+
+    A mesh is accepted when, in voxel coordinates:
+
+    1. its faces form a closed, consistently oriented surface (:func:`_orientation_problem`);
+    2. every face fits one voxel cell: its vertices lie at most :data:`MESH_CELL_SPAN` apart
+       along each axis;
+    3. every vertex lies within :data:`MESH_VERTEX_TOLERANCE` of the labels' surface: the
+       occupancy at the vertex, at the six points one voxel away along the axes and at the
+       eight corners of the voxel-sized cube around it are not all on one side of 0.5;
+    4. every boundary voxel of the mask lies within :data:`MESH_COVER_TOLERANCE` of a vertex;
+    5. it encloses the mask's voxel volume within its area times one voxel edge, with
+       outward normals (positive volume).
+
+    Together: every point of the mesh lies within 2 voxels of the labels' marching-cubes
+    surface (1 from a vertex, by 3, plus at most 1 inside a face whose edges are at most
+    sqrt(3) voxels long, by 2), and every point of that surface within 1.5 voxels of the mesh
+    (a boundary voxel centre lies half a voxel from it, plus 4). Random faces, permuted vertex
+    rows, dropped or foreign parts fail one of the tests; the caller then rebuilds the mesh.
+    """
+    from scipy.ndimage import binary_erosion, map_coordinates  # lazy: scipy is heavy; anatomy.io imports this module
+    from scipy.spatial import cKDTree
 
     inverse = np.linalg.inv(affine)
     ijk = np.asarray(mesh.vertices) @ inverse[:3, :3].T + inverse[:3, 3]
+    faces = np.asarray(mesh.faces, dtype=np.int64)
     shape = np.asarray(labels.shape)
     if np.any(ijk < -1.0) or np.any(ijk > shape):
         return "vertices lie outside the volume"
+    reason = _orientation_problem(faces, len(ijk))
+    if reason is not None:
+        return reason
+    corners = ijk[faces]
+    span = float((corners.max(axis=1) - corners.min(axis=1)).max())
+    if span > MESH_CELL_SPAN + 1e-6:
+        return (f"a face spans {span:.1f} voxels, more than the {MESH_CELL_SPAN:g} of one voxel cell "
+                "(faces or vertex rows do not belong together)")
     low = np.maximum(np.floor(ijk.min(axis=0)).astype(np.int64) - 2, 0)
     high = np.minimum(np.ceil(ijk.max(axis=0)).astype(np.int64) + 3, shape)
-    window = (labels[tuple(slice(a, b) for a, b in zip(low, high))] == label).astype(np.float32)
+    inside = labels[tuple(slice(a, b) for a, b in zip(low, high))] == label
+    window = inside.astype(np.float32)
     local = (ijk - low).T
     offsets = [sign * axis for axis in np.eye(3) for sign in (-1.0, 1.0)]
     offsets += [np.array(corner) - 0.5 for corner in np.ndindex(2, 2, 2)]
-    probes = [local] + [local + offset[:, None] for offset in offsets]
+    probes = [local] + [local + MESH_VERTEX_TOLERANCE * offset[:, None] for offset in offsets]
     values = np.stack([map_coordinates(window, p, order=1, mode="constant", cval=0.0) for p in probes])
     tolerance = 1e-6
     crossing = (values.min(axis=0) <= 0.5 + tolerance) & (values.max(axis=0) >= 0.5 - tolerance)
     stray = int(np.count_nonzero(~crossing))
     if stray:
         return f"{stray} of {len(ijk)} vertices lie more than one voxel from the labels' surface"
+    covered = int(np.count_nonzero(inside))
+    if covered != voxels:
+        return f"{voxels - covered} of the {voxels} labelled voxels lie beyond the mesh's extent"
+    boundary = np.argwhere(inside & ~binary_erosion(inside, border_value=0)) + low
+    gap, _ = cKDTree(ijk).query(boundary, distance_upper_bound=MESH_COVER_TOLERANCE + 1e-6)
+    uncovered = int(np.count_nonzero(~np.isfinite(gap)))
+    if uncovered:
+        return (f"{uncovered} of the labels' {len(boundary)} boundary voxels lie more than "
+                f"{MESH_COVER_TOLERANCE:g} voxel from the mesh")
     voxel_volume = abs(float(np.linalg.det(affine[:3, :3])))
     edge = float(np.linalg.norm(affine[:3, :3], axis=0).max())
     labelled = float(voxels) * voxel_volume
-    enclosed = abs(float(mesh.volume))
+    enclosed = float(mesh.volume)  # mm^3; scene meshes are wound outward in mm (mesh_from_mask)
+    if enclosed <= 0:
+        return "its faces are wound inward (negative enclosed volume)"
     if abs(enclosed - labelled) > edge * float(mesh.area) + voxel_volume:
         return f"it encloses {enclosed:.1f} mm^3 where the labels hold {labelled:.1f} mm^3"
     return None
@@ -270,16 +352,20 @@ def check_scene_arrays(content: Mapping[str, np.ndarray], where: str) -> Checked
     """Validate the arrays of a scene file (see the module docstring); ``where`` names it in errors.
 
     Raises:
-        ValueError: for anything malformed.
-        TypeError: for a label volume that is not integer-typed.
+        ValueError: for anything malformed, a float or boolean label volume included (bad
+            file content, not a caller's type error).
     """
     import trimesh  # lazy: trimesh is heavy, and anatomy.io imports this module for its size limit
 
     try:
-        labels = validate_labels(content["labels"], name=f"labels in {where}")
+        try:
+            labels = validate_labels(content["labels"], name=f"labels in {where}")
+        except TypeError as error:  # float/bool labels: bad file content, reported as bad input
+            raise ValueError(str(error)) from None
         check_voxel_count(labels.shape, f"{where}: its labels")
         affine = validate_affine(content["affine"], name=f"affine in {where}")
         landmarks = _landmarks(content, where)
+        check_target_landmark(landmarks, labels.shape, affine, where)
         masks = _masks(content, labels.shape, where)
         metadata_text = content["metadata_json"]
         if metadata_text.ndim != 0 or metadata_text.dtype.kind != "U":

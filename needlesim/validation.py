@@ -22,6 +22,8 @@ The first failure along the path is the verdict; ``valid`` is True only if all s
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 import math
 from dataclasses import asdict, dataclass, fields
 from typing import TYPE_CHECKING, Any, Mapping
@@ -37,7 +39,14 @@ from needlesim.task import PAPER_TASK
 if TYPE_CHECKING:
     from needlesim.scene import Scene
 
-__all__ = ["ValidationResult", "check_entry_clearance", "validate_plan", "recorded_verdict", "POSITION_TOLERANCE", "ANGLE_TOLERANCE"]
+log = logging.getLogger(__name__)
+
+__all__ = ["ValidationResult", "check_entry_clearance", "check_plan_in_scene", "revalidated", "validate_plan",
+           "recorded_verdict", "POSITION_TOLERANCE", "ANGLE_TOLERANCE", "SCENE_MARGIN_MM"]
+
+SCENE_MARGIN_MM = 5.0
+"""How far (mm) a plan's poses and target may lie outside a scene's volume box before the plan
+is refused as not belonging to the scene (:func:`check_plan_in_scene`)."""
 
 POSITION_TOLERANCE = 1e-6
 """Largest accepted gap (mm) between a plan's pose and the replayed kinematics step."""
@@ -276,3 +285,48 @@ def check_entry_clearance(scene: "Scene", position: np.ndarray, needle_radius: f
             f"it lies {gap:.3f} mm from the {result.structure[0]}, so the shaft surface starts "
             f"{radius - gap:.3f} mm inside it (use a radius <= {max(gap, 0.0):.3f} mm or an entry exemption)"
         )
+
+
+def check_plan_in_scene(scene: "Scene", plan: Plan, name: str, tolerance_mm: float = SCENE_MARGIN_MM) -> None:
+    """Raise ``ValueError`` (naming ``name``, e.g. the plan file) when any pose or the target of
+    ``plan`` lies more than ``tolerance_mm`` outside ``scene``'s volume box: a plan of another
+    scene, or a corrupt one (a pose at 1e300 mm)."""
+    bounds = np.asarray(scene.bounds, dtype=np.float64)
+    points = np.vstack([plan.positions, plan.target[None]])
+    outside = np.any((points < bounds[0] - tolerance_mm) | (points > bounds[1] + tolerance_mm), axis=1)
+    if outside.any():
+        index = int(np.argmax(outside))
+        what = "target" if index == len(points) - 1 else f"pose {index}"
+        raise ValueError(
+            f"{name}: the plan's {what} {np.round(points[index], 1).tolist()} mm is outside this scene's volume "
+            f"({np.round(bounds[0], 1).tolist()} to {np.round(bounds[1], 1).tolist()} mm): "
+            "was it planned on another scene?"
+        )
+
+
+def revalidated(scene: "Scene", plan: Plan, name: str) -> Plan:
+    """``plan`` as the validator sees it in ``scene``, for drawing and exporting a plan file.
+
+    Refuses a plan outside the scene (:func:`check_plan_in_scene`), validates it from scratch
+    (:func:`validate_plan`, the paper's rule: needle radius and entry exemption from
+    ``plan.info`` when recorded, else 0) and returns it with the verdict's ``reached_target``
+    and status (a zero-step plan keeps its own failure status) and the verdict in
+    ``info["validation"]``. When the file claimed another outcome, a warning names both.
+    """
+    check_plan_in_scene(scene, plan, name)
+
+    def recorded(key: str) -> float:
+        value = plan.info.get(key, 0.0)
+        return float(value) if isinstance(value, (int, float)) and math.isfinite(value) and value >= 0 else 0.0
+
+    verdict = validate_plan(scene, plan, needle_radius=recorded("needle_radius"),
+                            entry_exemption=recorded("entry_exemption"))
+    status = verdict.status if (verdict.valid or plan.n_steps) else plan.status
+    if status == "reached" and not verdict.valid:
+        status = verdict.status
+    if verdict.valid != bool(plan.reached_target) or status != plan.status:
+        claim = f"{plan.status}{' (reached the target)' if plan.reached_target else ''}"
+        log.warning("%s: the file claims %s, but validating it on this scene gives %s: %s; showing the "
+                    "validator's verdict", name, claim, "valid" if verdict.valid else status, verdict.reason)
+    info = {**plan.info, "validation": verdict.to_dict(), "claimed_status": plan.status}
+    return dataclasses.replace(plan, reached_target=verdict.valid, status=status, info=info)

@@ -99,6 +99,33 @@ def _check_data_size(img: Any, path: Path, what: str) -> None:
             f"{what} file {path} is truncated or its header lies: it claims {needed:,} bytes of "
             f"header and voxel data but holds {stored:,}"
         )
+    if compressed:
+        _check_gzip_stream(path, what, needed + GZIP_SLACK_BYTES)
+
+
+GZIP_SLACK_BYTES = 64 * 2**20
+"""Bytes a gzip stream may hold beyond what its header claims (extensions, padding)."""
+
+
+def _check_gzip_stream(path: Path, what: str, limit: int) -> None:
+    """Decompress the whole gzip stream of ``path`` (in 1 MiB chunks, nothing kept) so its
+    CRC-32 and length are checked: nibabel reads only the bytes it needs and never reaches the
+    trailer, so a corrupted ``.nii.gz``/``.mgz`` would otherwise load with wrong voxels.
+    A stream longer than ``limit`` bytes (a decompression bomb) is refused too."""
+    import gzip
+    import zlib
+
+    total = 0
+    try:
+        with gzip.open(path, "rb") as stream:
+            while chunk := stream.read(2**20):
+                total += len(chunk)
+                if total > limit:
+                    raise AnatomyInputError(
+                        f"{what} file {path} decompresses to more than {limit:,} bytes, far more than its "
+                        "header claims")
+    except (OSError, EOFError, zlib.error) as exc:  # BadGzipFile is an OSError
+        raise AnatomyInputError(f"{what} file {path} is a corrupt gzip stream ({exc}); the file is damaged") from None
 
 
 def _data3d(img: Any, path: Path, what: str = "image") -> np.ndarray:

@@ -22,7 +22,7 @@ import logging
 import sys
 from typing import Sequence
 
-from needlesim.commandline import apply_common_options, common_options, run_cli
+from needlesim.commandline import USER_ERRORS, apply_common_options, common_options, run_cli, run_command
 from needlesim import __version__
 
 log = logging.getLogger(__name__)
@@ -42,12 +42,6 @@ class _CommandParser(argparse.ArgumentParser):
 
     def __init__(self, *args, parents: Sequence[argparse.ArgumentParser] = (), **kwargs) -> None:
         super().__init__(*args, parents=[*parents, common_options()], **kwargs)
-USER_ERRORS: tuple[type[Exception], ...] = (ValueError, OSError)
-"""Exceptions that mean bad input (a wrong option, a missing, unreadable or malformed file, an output path that is a folder): printed as
-one ``error:`` line with exit code 2. Anything else (a TypeError, an AttributeError) is a
-bug and surfaces with its traceback."""
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The full argument parser with every registered subcommand."""
 
@@ -79,16 +73,8 @@ def _parse_and_run(argv: Sequence[str] | None) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    try:
-        return int(args.func(args) or 0)
-    except BrokenPipeError:
-        raise  # an OSError, but not bad input: run_cli exits 141 without a traceback
-    except USER_ERRORS as error:
-        log.error("needlesim %s: error: %s", args.command, error)
-        return 2
-    except KeyboardInterrupt:
-        log.error("needlesim %s: interrupted", args.command)
-        return 130
+    """Run the subcommand's handler under the one error rule (:func:`needlesim.commandline.run_command`)."""
+    return run_command(f"needlesim {args.command}", lambda: args.func(args))
 
 
 if __name__ == "__main__":

@@ -7,6 +7,9 @@ from pathlib import Path
 from dataclasses import replace
 import json
 
+from needlesim.commandline import bounded_int
+from needlesim.limits import MAX_STARTS_PER_SCENE, MAX_SUBJECTS
+
 log = logging.getLogger(__name__)
 
 
@@ -191,7 +194,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     r.add_argument("--split", choices=("train", "test", "all"), default="all", help="cohort split (default: %(default)s)")
     r.add_argument("--limit", type=int, default=None, help="at most this many cohort subjects")
     r.add_argument("--recipe", default=None, help="recipe JSON (default: needlesim/data/scenes/cohort.json)")
-    r.add_argument("--starts", type=int, default=200, help="start points per scene for the clearance figures (default: %(default)s)")
+    r.add_argument("--starts", type=bounded_int(1, MAX_STARTS_PER_SCENE), default=200,
+                   help=f"start points per scene for the clearance figures, 1-{MAX_STARTS_PER_SCENE:,} (default: %(default)s)")
     r.add_argument("--seed", type=int, default=0, help="seed of the start draws (default: %(default)s)")
     r.add_argument("--json", default=None, help="also write the figures as JSON to this file")
     r.set_defaults(func=cohort_report_handler)
@@ -232,8 +236,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Synthetic subjects in the real file formats (T1 and MRA NIfTI, FastSurfer .mgz, BraTS *_seg.nii.gz), "
                     "built on the MNI152 2009a template with a random deformation, vessel trees and tumors.")
     q.add_argument("out", help="output folder")
-    q.add_argument("--subjects", type=int, default=None, help="number of subjects (default: 1, or the whole recipe with --cohort)")
-    q.add_argument("--tumors", type=int, default=3, help="BraTS-like tumors to write (without --cohort; default: %(default)s)")
+    q.add_argument("--subjects", type=bounded_int(1, MAX_SUBJECTS), default=None,
+                   help=f"number of subjects, 1-{MAX_SUBJECTS:,} (default: 1, or the whole recipe with --cohort)")
+    q.add_argument("--tumors", type=bounded_int(1, MAX_SUBJECTS), default=3, help="BraTS-like tumors to write (without --cohort; default: %(default)s)")
     q.add_argument("--seed", type=int, default=0, help="seed (without --cohort; default: %(default)s)")
     q.add_argument("--cohort", action="store_true", help="write the recipe's subjects (needlesim/data/scenes/cohort.json) and the tumors they draw")
     q.add_argument("--recipe", default=None, help="recipe JSON (default: needlesim/data/scenes/cohort.json)")

@@ -31,6 +31,8 @@ from pathlib import Path
 from typing import Any
 from dataclasses import asdict
 from needlesim import __version__
+from needlesim.commandline import bounded_int
+from needlesim.limits import MAX_CANDIDATES, MAX_STARTS_PER_SCENE, check_memory
 import numpy
 
 log = logging.getLogger(__name__)
@@ -38,6 +40,9 @@ log = logging.getLogger(__name__)
 DEFAULT_PLANNERS = ("rrt", "ddpg", "sac", "ppo", "straight")
 DEFAULT_SEED = 2023
 QUICK = {"scenes": "test:2", "starts_per_scene": 2, "rrt_time_limit": 2.0}
+BYTES_PER_PLAN = 16_384
+"""Generous memory estimate per planned problem (its task, row and problem objects), checked
+against the available memory before the starts are drawn."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -53,8 +58,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--scenes", nargs="+", default=None, metavar="SCENES",
                         help="'test' (default: the cohort's 68 test scenes), 'train', 'test:N' (its first N), "
                              "or scene files / folders of .npz scenes")
-    parser.add_argument("--starts-per-scene", type=int, default=None, metavar="N",
-                        help="start points per scene, the same for every planner (default 10, paper)")
+    parser.add_argument("--starts-per-scene", type=bounded_int(1, MAX_STARTS_PER_SCENE), default=None, metavar="N",
+                        help=f"start points per scene, the same for every planner, 1-{MAX_STARTS_PER_SCENE:,} "
+                             "(default 10, paper)")
     parser.add_argument("--rrt-time-limit", type=float, default=None, metavar="S",
                         help="time limit per plan of the OMPL planners, s (default: OMPLConfig's)")
     parser.add_argument("--planner-option", action="append", default=[], metavar="NAME.KEY=VALUE",
@@ -82,8 +88,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="--protocol entry: the entry region (default: the paper's)")
     parser.add_argument("--entry-cone", type=float, default=0.0, metavar="DEG",
                         help="--protocol entry: cone of insertion directions around inferior, degrees (default 0)")
-    parser.add_argument("--candidates", type=int, default=64, metavar="K",
-                        help="--protocol entry: candidate entries per scene (default 64)")
+    parser.add_argument("--candidates", type=bounded_int(1, MAX_CANDIDATES), default=64, metavar="K",
+                        help=f"--protocol entry: candidate entries per scene, 1-{MAX_CANDIDATES:,} (default 64)")
     parser.set_defaults(func=run_evaluate)
 
 
@@ -265,23 +271,28 @@ def _provenance_lines(out: Path) -> tuple[str, ...]:
 
 def run_evaluate(args: argparse.Namespace) -> int:
     """Handler of ``needlesim evaluate``; returns the exit code."""
+    # lazy: keeps `needlesim --help` fast
+    from needlesim.atomic import check_output_dir, exclusive_folder
 
+    out = check_output_dir(args.out, "--out")
+    if args.workers is not None and args.workers < 0:
+        raise ValueError(f"--workers must be >= 0, got {args.workers}")
+    results_file = "entry.csv" if getattr(args, "protocol", "paper") == "entry" else "plans.csv"
+    if args.report_only and not (out / results_file).is_file():
+        raise ValueError(f"--report-only: {out} holds no {results_file} to report on")
+    with exclusive_folder(out, "--out"):  # a second evaluation into the same folder is refused
+        return _evaluate_into(args, out)
+
+
+def _evaluate_into(args: argparse.Namespace, out: Path) -> int:
+    """:func:`run_evaluate` once it holds the output folder."""
     # lazy: keeps `needlesim --help` fast (loads FCL, trimesh, scipy, pandas)
     from needlesim.evaluation.oracle import load_or_compute_verdicts, read_verdicts
     from needlesim.evaluation.problems import load_or_draw_starts, problems_from_starts
     from needlesim.evaluation.report import ReportConfig, write_outputs
     from needlesim.evaluation.runner import ResultStore, RunConfig, default_workers, make_tasks, run_tasks
 
-    # lazy: keeps `needlesim --help` fast
-    from needlesim.atomic import check_output_dir
-
-    out = check_output_dir(args.out, "--out")
-    if args.workers is not None and args.workers < 0:
-        raise ValueError(f"--workers must be >= 0, got {args.workers}")
     entry_protocol = getattr(args, "protocol", "paper") == "entry"
-    results_file = "entry.csv" if entry_protocol else "plans.csv"
-    if args.report_only and not (out / results_file).is_file():
-        raise ValueError(f"--report-only: {out} holds no {results_file} to report on")
     info = provenance(args, command_line(args))
     names = list(args.planners or DEFAULT_PLANNERS)
     if entry_protocol:
@@ -297,6 +308,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
         specs = planner_specs(names, rrt_time_limit=limit, seed=args.seed, options=args.planner_option)
         specs = _buildable(specs, explicit=args.planners is not None)
         paths = scene_paths(scenes)
+        check_memory(BYTES_PER_PLAN * len(specs) * len(paths) * starts_n,
+                     f"{len(specs)} planner(s) x {len(paths)} scene(s) x {starts_n:,} start(s)")
         starts = load_or_draw_starts(out / "starts.csv", paths, starts_n, args.seed, side=args.side)
         tasks = make_tasks(specs, problems_from_starts(starts))
         log.info("needlesim evaluate: %d planner(s) x %d scene(s) x %d start(s) = %d plans -> %s",

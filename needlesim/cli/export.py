@@ -26,14 +26,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _export(args: argparse.Namespace) -> int:
     # lazy: keeps `needlesim --help` fast (loads FCL, trimesh, scipy)
-    from needlesim.plan import Plan
+    from needlesim.cli.plans import load_plans
     from needlesim.scene import Scene
     from needlesim.slicer import export_scene
 
     if args.out.exists() and not args.out.is_dir():
         raise ValueError(f"--out {args.out} exists and is not a folder")
     scene = Scene.load(args.scene)
-    plan = Plan.load_json(args.plan) if args.plan is not None else None
+    plan = load_plans(scene, [str(args.plan)], "--plan")[0] if args.plan is not None else None
     written = export_scene(scene, args.out, plan, name=args.name or args.scene.name.removesuffix(".npz"))
     for kind, path in written.items():
         print(f"{kind:<12} {path}")

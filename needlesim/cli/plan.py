@@ -11,12 +11,15 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import logging
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from needlesim.atomic import check_output_file
+from needlesim.commandline import bounded_int
+from needlesim.limits import MAX_CANDIDATES
 from needlesim.planners.base import (
     OMPL_ALGORITHMS,
     PLANNER_NAMES,
@@ -31,6 +34,8 @@ from needlesim.reachability import cached_solvability
 from needlesim.task import PAPER_TASK
 
 _SEARCH_ALGORITHMS = OMPL_ALGORITHMS + SAMPLING_ALGORITHMS
+
+log = logging.getLogger(__name__)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -61,8 +66,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--entry-cone", type=float, default=0.0, metavar="DEG",
                         help="--entry auto: half-angle of the cone of insertion directions around inferior, 0-90 "
                         "degrees (default 0: pointing inferior, as the paper)")
-    parser.add_argument("--candidates", type=int, default=64, metavar="K",
-                        help="--entry auto: number of candidate entries (default 64)")
+    parser.add_argument("--candidates", type=bounded_int(1, MAX_CANDIDATES), default=64, metavar="K",
+                        help=f"--entry auto: number of candidate entries, 1-{MAX_CANDIDATES:,} (default 64)")
     parser.add_argument("--target", nargs=3, type=float, metavar=("X", "Y", "Z"),
                         help="target centre in mm (default: the scene's 'target' landmark)")
     parser.add_argument("--out", type=Path, help="write the plan here as JSON")
@@ -98,7 +103,8 @@ def _register_entry_map(subparsers: argparse._SubParsersAction) -> None:
                         help="region to map (default: the paper's)")
     parser.add_argument("--entry-cone", type=float, default=0.0, metavar="DEG",
                         help="cone of insertion directions around inferior for the planner's search, degrees")
-    parser.add_argument("--candidates", type=int, default=64, metavar="K", help="candidates of the search (default 64)")
+    parser.add_argument("--candidates", type=bounded_int(1, MAX_CANDIDATES), default=64, metavar="K",
+                        help=f"candidates of the search, 1-{MAX_CANDIDATES:,} (default 64)")
     parser.add_argument("--grid", type=float, default=3.0, metavar="MM", help="oracle grid spacing, mm (default 3)")
     parser.add_argument("--target", nargs=3, type=float, metavar=("X", "Y", "Z"),
                         help="target centre in mm (default: the scene's 'target' landmark)")
@@ -217,6 +223,11 @@ def _plan(args: argparse.Namespace) -> int:
     scene = Scene.load(args.scene)
     planner = make_planner(args.planner, **_planner_options(args))
     target = None if args.target is None else np.asarray(args.target, dtype=np.float64)
+    target_obstacle = scene.target_obstacle(resolve_target(scene, target),
+                                            "--target" if target is not None else f"the target of {args.scene}")
+    if target_obstacle is not None:
+        log.warning("needlesim plan: warning: the target centre lies inside the %s (the plan is flagged "
+                    "with target_obstacle)", target_obstacle)
     search = None
     if entry_config is not None:
         plan, search = _search(scene, planner, target, entry_config)
@@ -241,7 +252,7 @@ def _plan(args: argparse.Namespace) -> int:
         "valid": bool(validation.get("valid", False)), "reason": validation.get("reason", plan.info.get("reason")),
         "computation_time_s": round(plan.computation_time, 6), "n_steps": plan.n_steps,
         "start_mm": np.round(plan.positions[0], 3).tolist(), "target_mm": np.round(plan.target, 3).tolist(),
-        "metrics": metrics,
+        "metrics": metrics, "target_obstacle": target_obstacle,
     }
     if search is not None:
         result["entry_search"] = search.to_dict(with_candidates=False)
@@ -333,7 +344,8 @@ def _print_text(result: dict[str, Any]) -> None:
     print(f"time         {result['computation_time_s']:.4f} s")
     print(f"steps        {result['n_steps']}")
     print(f"start (mm)   {result['start_mm']}")
-    print(f"target (mm)  {result['target_mm']}")
+    print(f"target (mm)  {result['target_mm']}"
+          + (f" (inside the {result['target_obstacle']}!)" if result.get("target_obstacle") else ""))
     for key, value in (result["metrics"] or {}).items():
         text = f"{value:.3f}" if isinstance(value, float) else str(value)
         print(f"  {key:<32} {text}")

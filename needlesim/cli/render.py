@@ -14,6 +14,10 @@ from dataclasses import replace
 from needlesim.task import PAPER_TASK
 import numpy as np
 
+from needlesim.commandline import bounded_float, bounded_int
+from needlesim.cli.plans import load_plans
+from needlesim.limits import MAX_FPS, MAX_HOLD_SECONDS, MAX_ORBIT_FRAMES, MAX_VIDEO_FRAMES, MAX_VIDEO_SIDE
+
 log = logging.getLogger(__name__)
 
 __all__ = ["register"]
@@ -52,10 +56,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "(rrt.time_limit=5, sac.model_path=sac.zip); repeatable, values parsed as JSON")
     render.add_argument("--save-plan", metavar="JSON", help="also write the --planner plan here (one planner)")
     _add_view_options(render)
-    render.add_argument("--fps", type=float, default=10.0, help="video frames per second (default 10)")
-    render.add_argument("--orbit-frames", type=int, default=0,
-                        help="orbit frames after the growth and hold (default 0: no orbit; 36 turns in 10-degree steps)")
-    render.add_argument("--hold", type=float, default=1.0, help="seconds the final frame is held (default 1)")
+    render.add_argument("--fps", type=bounded_float(0.0, MAX_FPS, low_open=True), default=10.0,
+                        help=f"video frames per second, at most {MAX_FPS:g} (default 10)")
+    render.add_argument("--orbit-frames", type=bounded_int(0, MAX_ORBIT_FRAMES), default=0,
+                        help=f"orbit frames after the growth and hold, 0-{MAX_ORBIT_FRAMES} (default 0: no orbit; "
+                             "36 turns in 10-degree steps)")
+    render.add_argument("--hold", type=bounded_float(0.0, MAX_HOLD_SECONDS), default=1.0,
+                        help=f"seconds the final frame is held, 0-{MAX_HOLD_SECONDS:g} (default 1); a video has at most "
+                             f"{MAX_VIDEO_FRAMES:,} frames in all")
     render.set_defaults(func=_guarded(_render))
 
     compare = subparsers.add_parser(
@@ -125,8 +133,10 @@ def _add_view_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--camera", choices=_VIEW_NAMES, default="auto",
                         help="view (default auto: the side where the path is least hidden, framed on start, "
                              "path and target; the named views show the whole scene)")
-    parser.add_argument("--width", type=int, default=640, help="frame width in pixels (default 640)")
-    parser.add_argument("--height", type=int, default=480, help="frame height in pixels (default 480)")
+    parser.add_argument("--width", type=bounded_int(16, MAX_VIDEO_SIDE), default=640,
+                        help=f"frame width in pixels, 16-{MAX_VIDEO_SIDE} (default 640)")
+    parser.add_argument("--height", type=bounded_int(16, MAX_VIDEO_SIDE), default=480,
+                        help=f"frame height in pixels, 16-{MAX_VIDEO_SIDE} (default 480)")
     parser.add_argument("--max-triangles", type=int, default=100_000,
                         help="decimate the meshes to about this many triangles (default 100000; 0 keeps all)")
     parser.add_argument("--zoom", type=float, default=1.0, help="move the camera closer (> 1) or away (< 1)")
@@ -268,18 +278,10 @@ def _compare(args: argparse.Namespace) -> int:
 
 def _view(args: argparse.Namespace) -> int:
     # lazy: keeps `needlesim --help` fast
-    from needlesim.plan import Plan
-
-    # lazy: keeps `needlesim --help` fast
     from needlesim.render.viewer import ViewerConfig, write_viewer
 
     scene = _load_scene(args.scene)
-    plans = []
-    for path in args.plan:
-        try:
-            plans.append(Plan.load_json(path))
-        except (OSError, ValueError, KeyError) as error:
-            raise ValueError(f"--plan {path}: not a readable plan JSON ({error})") from None
+    plans = load_plans(scene, args.plan, "--plan")
     config = ViewerConfig(max_triangles=args.max_triangles or None, show_brain=not args.no_brain,
                           clip_to_brain=not args.no_clip)
     out = write_viewer(scene, plans, args.out, config, title=args.title or Path(args.scene).stem,
@@ -296,9 +298,6 @@ def _view(args: argparse.Namespace) -> int:
 
 def _render(args: argparse.Namespace) -> int:
     # lazy: keeps `needlesim --help` fast
-    from needlesim.plan import Plan
-
-    # lazy: keeps `needlesim --help` fast
     from needlesim.atomic import check_output_file
 
     out = check_output_file(args.out, "--out", (".mp4", ".gif", ".png"))
@@ -308,9 +307,9 @@ def _render(args: argparse.Namespace) -> int:
     max_triangles = args.max_triangles or None
     scene = _load_scene(args.scene)
     if args.plan:
-        plans = [Plan.load_json(args.plan)]
+        plans = load_plans(scene, [args.plan], "--plan")
     elif args.compare:
-        plans = [Plan.load_json(path) for path in args.compare]
+        plans = load_plans(scene, args.compare, "--compare")
     else:
         plans = _plan_with(scene, args)
         if args.save_plan:
@@ -369,15 +368,12 @@ def _write_frame(
 
 def _slices(args: argparse.Namespace) -> int:
     # lazy: keeps `needlesim --help` fast
-    from needlesim.plan import Plan
-
-    # lazy: keeps `needlesim --help` fast
     from needlesim.atomic import check_output_file
     from needlesim.render.slices import slice_views
 
     check_output_file(args.out, "--out", (".png",))
     scene = _load_scene(args.scene)
-    plans = [Plan.load_json(path) for path in args.plan]
+    plans = load_plans(scene, args.plan, "--plan")
     image = None
     if args.t1:
         # lazy: keeps `needlesim --help` fast

@@ -11,6 +11,7 @@ rolls the tip as the action says and inserts ``step_length`` mm along an arc of 
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import time
@@ -42,6 +43,8 @@ from needlesim.reachability import reachable_mask
 from needlesim.scene import Scene
 from needlesim.reachability import solvability
 
+log = logging.getLogger(__name__)
+
 __all__ = ["NeedleSteeringEnv", "GoalNeedleSteeringEnv"]
 
 _STATUS = {
@@ -67,6 +70,7 @@ class _SceneContext:
     target_tuple: tuple[float, float, float]
     inside_box: tuple[float, ...] | None  # (x0, y0, z0, x1, y1, z1) for an axis-aligned affine
     tumor_box: tuple[float, ...] | None  # world box of the tumor voxels, None without tumor
+    target_obstacle: str | None = None  # the obstacle the target centre lies inside (flagged in info)
 
 
 def _axis_aligned_box(scene: Scene) -> tuple[float, ...] | None:
@@ -89,6 +93,15 @@ def _tumor_box(scene: Scene) -> tuple[float, ...] | None:
                   for k in (index[:, 2].min() - 1, index[:, 2].max() + 1)], dtype=np.float64)
     )
     return tuple(corners.min(axis=0).tolist() + corners.max(axis=0).tolist())
+
+
+def _real_action(action: Any) -> np.ndarray:
+    """``action`` as a flat float64 array; a complex, string or object action is refused
+    (``np.asarray(..., float64)`` would drop an imaginary part with only a warning)."""
+    array = np.asarray(action)
+    if array.dtype.kind not in "biuf":
+        raise ValueError(f"action must hold real numbers, got dtype {array.dtype}: {action!r}")
+    return array.astype(np.float64).reshape(-1)
 
 
 def tumor_touched(
@@ -195,8 +208,13 @@ class NeedleSteeringEnv(gym.Env):
         scene = self.get_scene(index)
         if "target" not in scene.landmarks:
             raise ValueError(f"scene {index} ({self.sources[index]}) has no 'target' landmark (and no tumor)")
-        clearance = clearance_grids(scene)
         target = np.array(scene.landmarks["target"], dtype=np.float64)
+        target_obstacle = scene.target_obstacle(target, f"the target of scene {index} ({self.sources[index]})")
+        if target_obstacle is not None:
+            log.warning("scene %d (%s): the target %s mm lies inside the %s; episodes flag it in "
+                        "info['target_obstacle']", index, self.sources[index], np.round(target, 2).tolist(),
+                        target_obstacle)
+        clearance = clearance_grids(scene)
         context = _SceneContext(
             scene=scene,
             target=target,
@@ -205,6 +223,7 @@ class NeedleSteeringEnv(gym.Env):
             target_tuple=tuple(target.tolist()),
             inside_box=_axis_aligned_box(scene),
             tumor_box=_tumor_box(scene),
+            target_obstacle=target_obstacle,
         )
         self._contexts[index] = context
         while len(self._contexts) > SCENE_CACHE_SIZE:
@@ -362,12 +381,12 @@ class NeedleSteeringEnv(gym.Env):
         with duty cycle ``u = (a + 1) / 2`` from the action's second component ``a``."""
         if not self._variable:
             return self.config.kappa
-        duty = 0.5 * (min(max(float(np.asarray(action, dtype=np.float64).reshape(-1)[1]), -1.0), 1.0) + 1.0)
+        duty = 0.5 * (min(max(float(_real_action(action)[1]), -1.0), 1.0) + 1.0)
         return duty * self.config.kappa
 
     def _roll_for(self, action: Any) -> tuple[float, float]:
         """(roll, new bevel angle) in rad for an action in [-1, 1]."""
-        value = np.asarray(action, dtype=np.float64).reshape(-1)
+        value = _real_action(action)
         size = 2 if self._variable else 1
         if value.shape != (size,) or not np.all(np.isfinite(value)):
             what = "two finite values (bevel, duty cycle)" if self._variable else "one finite value"
@@ -466,6 +485,7 @@ class NeedleSteeringEnv(gym.Env):
             "collision_fraction": collision_fraction,
             "left_volume": left,
             "step_start": step_start,
+            "target_obstacle": None if self._context is None else self._context.target_obstacle,
         }
 
     # ------------------------------------------------------------------ records

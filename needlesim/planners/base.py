@@ -271,7 +271,8 @@ def finish_plan(
     failed validation gets the failure as its status (``"collision"``, ``"out_of_bounds"``,
     ``"max_depth"``); ``info["validation"]`` holds the result. ``status`` (optional) is the
     planner's own status for a plan that did not reach the target. ``entry_exemption``
-    (mm) is passed to the validator.
+    (mm) is passed to the validator. A target centre inside an obstacle is flagged as
+    ``info["target_obstacle"]`` (the obstacle's name).
     """
     from needlesim.validation import validate_plan  # lazy: FCL/trimesh, see the module docstring
 
@@ -279,6 +280,10 @@ def finish_plan(
                            entry_exemption=entry_exemption)
     info = dict(plan.info)
     info["validation"] = result.to_dict()
+    if bool(scene.inside_volume(plan.target)[0]):
+        inside = scene.obstacle_at(plan.target)[0]
+        if inside is not None:
+            info["target_obstacle"] = inside  # flagged: reaching the sphere may be possible, its centre is not free
     if result.valid:
         new_status = "reached"
     elif status is not None:

@@ -130,6 +130,9 @@ def slice_views(
     center = np.asarray(center, dtype=np.float64)
     if center.shape != (3,) or not np.all(np.isfinite(center)):
         raise ValueError(f"center must be a finite (3,) point in mm, got {center!r}")
+    if not bool(scene.inside_volume(center)[0]):
+        raise ValueError(f"center {np.round(center, 3).tolist()} mm lies outside the scene volume "
+                         f"{np.round(scene.bounds, 1).tolist()} mm: its slices would be empty")
     grid = _PlotGrid(np.asarray(scene.affine, dtype=np.float64), tuple(int(n) for n in scene.shape))
     voxel = np.clip(np.rint(scene.world_to_voxel(center)).astype(int), 0, np.asarray(grid.shape) - 1)
     background = _background(scene, image)

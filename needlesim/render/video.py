@@ -13,6 +13,7 @@ import numpy as np
 
 from needlesim.atomic import atomic_output
 from needlesim.lifetime import ffmpeg_dies_with_parent
+from needlesim.limits import MAX_FPS, MAX_HOLD_SECONDS, MAX_VIDEO_FRAMES
 from .camera import CameraView
 from .overlay import Overlay
 from .renderer import Renderer
@@ -224,8 +225,15 @@ def record_plan(
     """
     if int(orbit_frames) < 0:
         raise ValueError(f"orbit_frames must be >= 0, got {orbit_frames!r}")
-    if not float(hold_seconds) >= 0:
-        raise ValueError(f"hold_seconds must be >= 0, got {hold_seconds!r}")
+    if not 0 <= float(hold_seconds) <= MAX_HOLD_SECONDS:
+        raise ValueError(f"hold_seconds must be in [0, {MAX_HOLD_SECONDS:g}] s, got {hold_seconds!r}")
+    if not 0 < float(fps) <= MAX_FPS:
+        raise ValueError(f"fps must be in (0, {MAX_FPS:g}], got {fps!r}")
+    hold = int(round(float(hold_seconds) * float(fps)))
+    frames = plan.n_steps + 1 + hold + int(orbit_frames)
+    if frames > MAX_VIDEO_FRAMES:
+        raise ValueError(f"the video would have {frames:,} frames, more than the limit of {MAX_VIDEO_FRAMES:,} "
+                         "(lower the fps, the hold or the orbit frames)")
     style = style or RenderStyle()
     if float(plan.target_radius) > 0:
         style = replace(style, target_radius=float(plan.target_radius))
@@ -233,7 +241,6 @@ def record_plan(
         scene, width, height, camera, max_triangles, style=style, target=plan.target,
         frame_points=plan.positions, focus_paths=[plan.dense_points(4)], zoom=zoom,
     )
-    hold = int(round(float(hold_seconds) * float(fps)))
     try:
         return record_frames(plan_frames(renderer, plan, int(orbit_frames), hold_frames=hold), out_path, fps)
     finally:

@@ -26,7 +26,7 @@ from needlesim.atomic import atomic_output
 from .meshes import VisualMesh, scene_meshes
 from .style import RenderStyle, planner_color
 
-__all__ = ["ViewerConfig", "build_figure", "check_plan_in_scene", "viewer_html", "write_viewer"]
+__all__ = ["ViewerConfig", "build_figure", "viewer_html", "write_viewer"]
 
 _BYTES_PER_TRIANGLE = 30.0
 """Measured HTML bytes per mesh triangle (base64 float32 vertices + int32 faces)."""
@@ -60,18 +60,6 @@ class ViewerConfig:
             raise ValueError(f"max_megabytes must be > 0, got {self.max_megabytes!r}")
         if int(self.points_per_step) < 1:
             raise ValueError(f"points_per_step must be >= 1, got {self.points_per_step!r}")
-
-
-def check_plan_in_scene(scene: Any, plan: Any, name: str, tolerance_mm: float = 5.0) -> None:
-    """Raise ValueError when ``plan``'s start lies outside ``scene``'s volume (a plan from another scene)."""
-    bounds = np.asarray(scene.bounds, dtype=np.float64)
-    start = np.asarray(plan.positions[0], dtype=np.float64)
-    if np.any(start < bounds[0] - tolerance_mm) or np.any(start > bounds[1] + tolerance_mm):
-        raise ValueError(
-            f"{name}: the plan's start {np.round(start, 1).tolist()} mm is outside this scene's volume "
-            f"({np.round(bounds[0], 1).tolist()} to {np.round(bounds[1], 1).tolist()} mm): "
-            "was it planned on another scene?"
-        )
 
 
 def _rgb(rgba: Sequence[float]) -> str:
@@ -260,6 +248,9 @@ def write_viewer(
     if out_path.suffix.lower() not in (".html", ".htm"):
         raise ValueError(f"--out {out_path} must end with .html")
     names = list(plan_names) if plan_names is not None else [f"plan {i + 1}" for i in range(len(plans))]
+    # lazy: the plan check lives with the validator (FCL), which a viewer does not otherwise need
+    from needlesim.validation import check_plan_in_scene
+
     for plan, name in zip(plans, names):
         check_plan_in_scene(scene, plan, name)
     figure, triangles = build_figure(scene, plans, config, title)

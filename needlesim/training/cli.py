@@ -14,10 +14,14 @@ import torch
 from needlesim.atomic import check_output_dir
 from needlesim.training.config import ALGORITHMS, OFF_POLICY, ConfigError, default_config_path, load_config
 from needlesim.training.core import EXIT_INTERRUPTED, RunOptions, options_from_run, train
-from needlesim.commandline import apply_common_options, common_options, run_cli
+from needlesim.commandline import apply_common_options, bounded_int, common_options, run_cli, run_command
+from needlesim.limits import MAX_STARTS_PER_SCENE
 from needlesim.training.envs import env_config, is_needle_env, resolve_scene_paths
 
 log = logging.getLogger(__name__)
+
+MAX_THREADS = 256
+"""Upper bound of ``--threads`` (torch refuses 0 and a negative count with a RuntimeError)."""
 
 SECURITY_NOTE = ("Only load models you trust: SB3 .zip files carry pickled Python objects that run "
                  "code when loaded.")
@@ -47,7 +51,8 @@ def build_parser(algo: str) -> argparse.ArgumentParser:
     p.add_argument("--eval-scenes", nargs="+", default=None, metavar="PATH",
                    help="held-out scene files/folders for the final evaluation (default: the cohort's test split)")
     p.add_argument("--eval-limit", type=int, default=10, help="number of held-out test scenes to evaluate on (default %(default)s)")
-    p.add_argument("--eval-starts", type=int, default=10, help="start points per held-out scene (default %(default)s)")
+    p.add_argument("--eval-starts", type=bounded_int(1, MAX_STARTS_PER_SCENE), default=10,
+                   help=f"start points per held-out scene, 1-{MAX_STARTS_PER_SCENE:,} (default %(default)s)")
     p.add_argument("--no-eval", action="store_true", help="skip the held-out evaluation")
     p.add_argument("--observation", default=None,
                    help="observation mode of the env: paper (7-D pose), goal (+ target in tip frame, distance), "
@@ -57,8 +62,8 @@ def build_parser(algo: str) -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=None,
                    help="run folder (default: runs/<algo>/<date-time>-seed<seed>)")
     p.add_argument("--device", default="cpu", help="torch device: cpu, cuda, auto (default %(default)s)")
-    p.add_argument("--threads", type=int, default=1,
-                   help="torch CPU threads (1 is fastest for these small networks; default %(default)s)")
+    p.add_argument("--threads", type=bounded_int(1, MAX_THREADS), default=1,
+                   help=f"torch CPU threads, 1-{MAX_THREADS} (1 is fastest for these small networks; default %(default)s)")
     p.add_argument("--resume", type=Path, default=None, metavar="RUN_DIR",
                    help="continue the run in RUN_DIR from its newest checkpoint (with its replay buffer); "
                         "its saved config is used, --timesteps may raise the total")
@@ -138,17 +143,17 @@ def main(algo: str, argv: Sequence[str] | None = None) -> int:
     if algo not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {algo!r}; choose one of {sorted(ALGORITHMS)}")
     argv = list(sys.argv[1:] if argv is None else argv)
-    return run_cli(lambda: _main(algo, argv))
+    return run_cli(lambda: run_command(f"python -m training.{algo}", lambda: _main(algo, argv)))
 
 
 def _main(algo: str, argv: list[str]) -> int:
     parser = build_parser(algo)
     args = apply_common_options(parser.parse_args(argv))
-    torch.set_num_threads(args.threads)
     try:
         opts = options_from_args(algo, args, argv)
     except (ConfigError, FileNotFoundError, RuntimeError, ValueError) as exc:
         parser.error(str(exc))
+    torch.set_num_threads(args.threads)  # after the checks: torch raises a RuntimeError for a bad count
     log.info("%s: %d steps, %d envs, observation %r%s, seed %d, %d training scenes -> %s", algo.upper(),
              opts.config.n_timesteps, opts.config.n_envs, opts.config.observation,
              ", HER" if opts.config.her else "", opts.seed, len(opts.train_scenes), opts.out)

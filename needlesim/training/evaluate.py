@@ -13,7 +13,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from needlesim.commandline import apply_common_options, common_options, run_cli
+from needlesim.commandline import apply_common_options, common_options, run_cli, run_command
 from needlesim.training import envs
 from needlesim.training.core import read_run_config
 from needlesim.training.heldout import format_table, heldout_evaluation, sample_eval_starts, write_json
@@ -22,7 +22,7 @@ from needlesim.training.loading import load_model_dir
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry point."""
-    return run_cli(lambda: _main(argv))
+    return run_cli(lambda: run_command("python -m needlesim.training.evaluate", lambda: _main(argv)))
 
 
 def _main(argv: Sequence[str] | None) -> int:
