@@ -1,5 +1,5 @@
-"""Audit: try bad and edge inputs across the CLI and the library, count crashes, tracebacks and
-silent-wrong answers (issue 16's classes of defects, plus more).
+"""Audit: try bad and edge inputs across the CLI and the library, count crashes, tracebacks, hangs and
+silent-wrong answers (issue 16's and issue 28's classes of defects, plus more).
 
 Each case is expected either to fail with a clear error or to be accepted and answer
 correctly (its own check says what correct is). Outcomes:
@@ -10,10 +10,17 @@ correctly (its own check says what correct is). Outcomes:
 - ``traceback``: any other exception, or one raised from inside a library (numpy, nibabel...),
   or a CLI printing a traceback;
 - ``silent-wrong``: an expected failure that succeeded, or an accepted case whose answer is wrong;
-- ``crash``: the interpreter died (cases run in a worker process that the driver restarts).
+- ``crash``: the interpreter died (cases run in a worker process that the driver restarts);
+- ``hang``: a case ran longer than ``--case-timeout`` seconds (default 90); the driver kills the
+  worker and goes on with the next case.
+
+The worker runs with its data segment limited to ``--memory-limit`` GiB (default 6), so an
+input that allocates without bound ends in a MemoryError (a traceback) instead of taking the
+shared machine's memory.
 
     python benchmarks/audit_inputs.py            # prints one line per case and the counts
     python benchmarks/audit_inputs.py --json audit.json
+    python benchmarks/audit_inputs.py --groups errors bounds   # only some groups
 """
 
 from __future__ import annotations
@@ -24,9 +31,13 @@ import gzip
 import io
 import json
 import os
+import queue
+import signal
 import subprocess
 import sys
 import tempfile
+import threading
+import time
 import traceback
 import zipfile
 from dataclasses import dataclass
@@ -67,12 +78,13 @@ class CleanExit(Exception):
     """A CLI run that exited 2 with a one-line error."""
 
 
-def cli(argv: list[str]) -> int:
-    """Run ``needlesim`` in-process; raise CleanExit for a clean usage error."""
+def cli_output(argv: list[str]) -> tuple[int, str, str]:
+    """Run ``needlesim`` in-process: (exit code, stdout, stderr); raise CleanExit for a clean usage
+    error (exit 1 or 2 with one ``error:`` line) and RuntimeError for a printed traceback."""
     from needlesim.cli import main
 
-    err = io.StringIO()
-    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+    err, out = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
         try:
             code = main(argv)
         except SystemExit as exit_:
@@ -82,7 +94,24 @@ def cli(argv: list[str]) -> int:
         raise RuntimeError(f"traceback printed: {text[-300:]}")
     if code == 2 and "error" in text:
         raise CleanExit(text.strip().splitlines()[-1])
-    return code
+    return code, out.getvalue(), text
+
+
+@contextlib.contextmanager
+def warnings_shown():  # noqa: ANN201
+    """Let warnings through while a case checks that one is printed (cases run with them off)."""
+    import logging
+
+    logging.disable(logging.NOTSET)
+    try:
+        yield
+    finally:
+        logging.disable(logging.WARNING)
+
+
+def cli(argv: list[str]) -> int:
+    """Run ``needlesim`` in-process; raise CleanExit for a clean usage error."""
+    return cli_output(argv)[0]
 
 
 def training_cli(argv: list[str]) -> int:
@@ -91,11 +120,16 @@ def training_cli(argv: list[str]) -> int:
     err = io.StringIO()
     with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
         try:
-            return sac.main(argv)
+            code = sac.main(argv)
         except SystemExit as exit_:
             if exit_.code == 2 and "error" in err.getvalue():
                 raise CleanExit(err.getvalue().strip().splitlines()[-1]) from None
             raise
+    if "Traceback" in err.getvalue():
+        raise RuntimeError(f"traceback printed: {err.getvalue()[-300:]}")
+    if code == 2 and "error" in err.getvalue():
+        raise CleanExit(err.getvalue().strip().splitlines()[-1])
+    return code
 
 
 # ---------------------------------------------------------------------------- fixtures
@@ -677,10 +711,435 @@ def _(work: Path) -> None:
     load_config("sac", overrides=["n_timesteps=-5"])
 
 
+# ---------------------------------------------------------------------------- issue 28: one error rule
+for _dtype in ("float32", "bool"):
+    for _command in (["clearance", "--point", "30", "30", "30"],
+                     ["plan", "--planner", "straight", "--start", "32", "32", "60"], ["info"]):
+        def _run(work: Path, dtype: str = _dtype, command: list = _command) -> None:
+            labels = arrays(toy_path(work))["labels"].astype(dtype)
+            path = corrupt(work, f"labels_{dtype}", labels=labels)
+            cli([command[0], "--scene", str(path), *command[1:]])
+
+        case("errors", f"{_dtype} labels: needlesim {_command[0]}")(_run)
+
+for _flag in ("--fps", "--hold"):
+    def _run(work: Path, flag: str = _flag) -> None:
+        cli(["render", "--scene", str(toy_path(work)), "--planner", "straight", "--start", "32", "32", "60",
+             "--width", "96", "--height", "64", "--out", str(work / "inf.mp4"), flag, "inf"])
+
+    case("errors", f"render {_flag} inf")(_run)
+
+
+@case("errors", "python -m training.sac --threads 0")
+def _(work: Path) -> None:
+    training_cli(["--scenes", str(toy_path(work)), "--no-eval", "--timesteps", "100", "--threads", "0",
+                  "--no-progress", "--out", str(work / "run-threads")])
+
+
+@case("errors", "evaluate --starts-per-scene 100000000")
+def _(work: Path) -> None:
+    cli(["evaluate", "--planners", "straight", "--scenes", str(toy_path(work)), "--starts-per-scene", "100000000",
+         "--workers", "0", "--no-progress", "--out", str(work / "eval-huge")])
+
+
+@case("errors", "training --eval-starts 1e12")
+def _(work: Path) -> None:
+    training_cli(["--scenes", str(toy_path(work)), "--timesteps", "100", "--eval-starts", "1000000000000",
+                  "--no-progress", "--out", str(work / "run-evalstarts")])
+
+
+# ---------------------------------------------------------------------------- issue 28: bounds (hangs)
+for _flag, _value in (("--fps", "1e9"), ("--hold", "1e9"), ("--orbit-frames", "100000000"), ("--width", "100000")):
+    def _run(work: Path, flag: str = _flag, value: str = _value) -> None:
+        cli(["render", "--scene", str(toy_path(work)), "--planner", "straight", "--start", "32", "32", "60",
+             "--width", "96", "--height", "64", "--out", str(work / "big.mp4"), flag, value])
+
+    case("bounds", f"render {_flag} {_value}")(_run)
+
+
+@case("bounds", "phantom --subjects 1000000000")
+def _(work: Path) -> None:
+    cli(["phantom", str(work / "phantom-many"), "--subjects", "1000000000", "--no-progress"])
+
+
+@case("bounds", "plan --entry auto --candidates 1000000000")
+def _(work: Path) -> None:
+    cli(["plan", "--scene", str(toy_path(work)), "--planner", "straight", "--entry", "auto", "--candidates",
+         "1000000000"])
+
+
+@case("bounds", "render a video at the bounds (60 fps, 2 s hold, 36 orbit frames)", expect="accept")
+def _(work: Path) -> None:
+    out = work / "ok.mp4"
+    code = cli(["render", "--scene", str(toy_path(work)), "--planner", "straight", "--start", "32", "32", "60",
+                "--width", "96", "--height", "64", "--fps", "60", "--hold", "2", "--orbit-frames", "36",
+                "--max-triangles", "2000", "--out", str(out)])
+    if code != 0 or not out.is_file() or out.stat().st_size == 0:
+        raise SilentWrong(f"exit {code}, no video")
+
+
+# ---------------------------------------------------------------------------- issue 28: mesh topology
+def _step_verdicts(scene, count: int = 77) -> list[bool]:  # noqa: ANN001
+    from needlesim.collision import check_step
+    from needlesim.kinematics import INSERTION_QUATERNION, Pose
+
+    rng = np.random.default_rng(7)
+    starts = rng.uniform(8, 56, size=(count, 3))
+    return [bool(check_step(scene, Pose(p, INSERTION_QUATERNION), float(r)).hit)
+            for p, r in zip(starts, rng.uniform(-np.pi, np.pi, count))]
+
+
+def _same_answers(scene, truth) -> None:  # noqa: ANN001
+    """Clearance within 0.5 mm of the scene rebuilt from its labels at 200 points, and the same
+    swept-step collision verdicts on 77 random steps."""
+    from needlesim import distance
+
+    points = np.random.default_rng(1).uniform(2, 62, size=(200, 3))
+    got, want = distance.clearance(scene, points).distance, distance.clearance(truth, points).distance
+    error = float(np.max(np.abs(got - want)))
+    flipped = sum(a != b for a, b in zip(_step_verdicts(scene), _step_verdicts(truth)))
+    if error > 0.5 or flipped:
+        raise SilentWrong(f"clearance off by up to {error:.2f} mm, {flipped} of 77 step verdicts flipped")
+
+
+def _garbage_mesh(work: Path, structure: str, kind: str) -> Path:
+    content = arrays(toy_path(work))
+    vertices, faces = content[f"mesh_{structure}_vertices"], content[f"mesh_{structure}_faces"]
+    rng = np.random.default_rng(11)
+    if kind == "random faces (in range)":
+        changes = {f"mesh_{structure}_faces": rng.integers(0, len(vertices), faces.shape).astype(faces.dtype)}
+    elif kind == "permuted vertex rows":
+        changes = {f"mesh_{structure}_vertices": vertices[rng.permutation(len(vertices))]}
+    elif kind == "inward winding":
+        changes = {f"mesh_{structure}_faces": faces[:, ::-1].copy()}
+    elif kind == "vertices scaled 1.5x about their centre":
+        centre = vertices.mean(axis=0)
+        changes = {f"mesh_{structure}_vertices": centre + 1.5 * (vertices - centre)}
+    else:
+        raise AssertionError(kind)
+    return corrupt(work, f"mesh_{structure}_{kind.split()[0]}", **changes)
+
+
+for _structure in ("vessel", "ventricle"):
+    for _kind in ("random faces (in range)", "permuted vertex rows", "inward winding",
+                  "vertices scaled 1.5x about their centre"):
+        def _run(work: Path, structure: str = _structure, kind: str = _kind) -> None:
+            _same_answers(load(_garbage_mesh(work, structure, kind)), load(toy_path(work)))
+
+        case("meshes", f"{_structure} mesh: {_kind}", expect="accept")(_run)
+
+
+@case("meshes", "vessel mesh with random faces: plan verdict", expect="accept")
+def _(work: Path) -> None:
+    from needlesim.planners import make_planner
+    from needlesim.validation import validate_plan
+
+    truth = load(toy_path(work))
+    scene = load(_garbage_mesh(work, "vessel", "random faces (in range)"))
+    for start in ([32.0, 32.0, 60.0], [28.0, 36.0, 60.0], [36.0, 28.0, 60.0]):
+        plan = make_planner("straight").plan(scene, np.array(start))
+        if plan.info["validation"]["valid"] != validate_plan(truth, plan).valid:
+            raise SilentWrong(f"the plan from {start} is judged differently than on the true scene")
+
+
+@case("meshes", "vertices and faces relabelled consistently (the same surface)", expect="accept")
+def _(work: Path) -> None:
+    content = arrays(toy_path(work))
+    vertices, faces = content["mesh_vessel_vertices"], content["mesh_vessel_faces"]
+    order = np.random.default_rng(2).permutation(len(vertices))
+    path = corrupt(work, "relabelled", mesh_vessel_vertices=vertices[order],
+                   mesh_vessel_faces=np.argsort(order)[faces].astype(faces.dtype))
+    scene = load(path)
+    if len(scene.meshes["vessel"].vertices) != len(vertices):
+        raise SilentWrong("a stored mesh equal to the labels' surface was rebuilt")
+    _same_answers(scene, load(toy_path(work)))
+
+
+def _cohort_scene() -> Path | None:
+    from needlesim.anatomy.cohort import cached_scene_paths, load_recipe
+
+    scenes = cached_scene_paths(load_recipe())
+    return scenes[0] if scenes else None
+
+
+@case("meshes", "a cohort scene's stored meshes are kept", expect="accept")
+def _(work: Path) -> None:
+    import logging
+
+    path = _cohort_scene()
+    if path is None:
+        return
+    records: list[str] = []
+    handler = logging.Handler()
+    handler.emit = lambda record: records.append(record.getMessage())  # type: ignore[method-assign]
+    logger = logging.getLogger("needlesim.scene_checks")
+    logger.addHandler(handler)
+    try:
+        with warnings_shown():
+            load(path)
+    finally:
+        logger.removeHandler(handler)
+    if records:
+        raise SilentWrong(f"a valid cohort mesh was rebuilt: {records[0][:120]}")
+
+
+# ---------------------------------------------------------------------------- issue 28: targets
+def _far_target(work: Path) -> Path:
+    content = arrays(toy_path(work))
+    values = content["landmark_values"].copy()
+    values[list(content["landmark_names"]).index("target")] = 1000.0
+    return corrupt(work, "far_target", landmark_values=values)
+
+
+def _vessel_target(work: Path) -> Path:
+    from needlesim.labels import VESSEL
+
+    truth = load(toy_path(work))
+    labels = truth.labels
+    voxel = np.argwhere(labels == VESSEL)
+    inside = [v for v in voxel if np.all(labels[tuple(np.clip(v + d, 0, 63))] == VESSEL for d in np.eye(3, dtype=int))]
+    point = truth.voxel_to_world(np.asarray(inside[len(inside) // 2], dtype=np.float64))
+    content = arrays(toy_path(work))
+    values = content["landmark_values"].copy()
+    values[list(content["landmark_names"]).index("target")] = point
+    return corrupt(work, "vessel_target", landmark_values=values)
+
+
+@case("targets", "target landmark at (1000, 1000, 1000): env")
+def _(work: Path) -> None:
+    from needlesim.env import NeedleSteeringEnv
+
+    env = NeedleSteeringEnv(scenes=[str(_far_target(work))])
+    env.reset(seed=0)
+    env.step(np.zeros(1, np.float32))
+
+
+@case("targets", "target landmark at (1000, 1000, 1000): plan")
+def _(work: Path) -> None:
+    code, out, _ = cli_output(["plan", "--scene", str(_far_target(work)), "--planner", "straight", "--start", "32",
+                               "32", "60"])
+    if code == 1 and "outside the volume" in out:
+        raise CleanExit("exit 1: no plan, the target is outside the volume")
+    raise SilentWrong(f"exit {code}")
+
+
+@case("targets", "target landmark at (1000, 1000, 1000): evaluate")
+def _(work: Path) -> None:
+    cli(["evaluate", "--planners", "straight", "--scenes", str(_far_target(work)), "--starts-per-scene", "1",
+         "--workers", "0", "--no-progress", "--out", str(work / "eval-far")])
+    from needlesim.evaluation.runner import ResultStore
+
+    rows = ResultStore(work / "eval-far" / "plans.csv").load()
+    if (rows["status"] == "error").all():
+        raise CleanExit("every row an error")  # refused, if per plan
+
+
+@case("targets", "plan --target 1000 1000 1000")
+def _(work: Path) -> None:
+    code, out, _ = cli_output(["plan", "--scene", str(toy_path(work)), "--planner", "straight", "--start", "32",
+                               "32", "60", "--target", "1000", "1000", "1000"])
+    if code == 1 and "outside the volume" in out:
+        raise CleanExit("exit 1: no plan, the target is outside the volume")
+    raise SilentWrong(f"exit {code}")
+
+
+@case("targets", "target inside a vessel: plan --planner straight flags it", expect="accept")
+def _(work: Path) -> None:
+    code, out, err = cli_output(["plan", "--scene", str(_vessel_target(work)), "--planner", "straight", "--start",
+                                 "32", "32", "60", "--json"])
+    if json.loads(out).get("target_obstacle") != "vessel":
+        raise SilentWrong(f"exit {code}, the target inside the vessel is not flagged")
+
+
+@case("targets", "target inside a vessel: env info flags it", expect="accept")
+def _(work: Path) -> None:
+    from needlesim.env import NeedleSteeringEnv
+
+    env = NeedleSteeringEnv(scenes=[str(_vessel_target(work))])
+    _, info = env.reset(seed=0)
+    if info.get("target_obstacle") != "vessel":
+        raise SilentWrong("env info does not flag the target inside the vessel")
+
+
+# ---------------------------------------------------------------------------- issue 28: gzip integrity
+def _corrupted_gz(work: Path) -> Path:
+    data = (np.arange(48 * 48 * 48).reshape(48, 48, 48) % 97).astype(np.int16)
+    path = save_nifti(work / "crc.nii.gz", data)
+    raw = bytearray(path.read_bytes())
+    raw[len(raw) // 2: len(raw) // 2 + 64] = bytes(64)
+    path.write_bytes(bytes(raw))
+    return path
+
+
+@case("gzip", "64 bytes overwritten inside a .nii.gz (T1)")
+def _(work: Path) -> None:
+    read(_corrupted_gz(work), labels=False)
+
+
+@case("gzip", "64 bytes overwritten inside a .nii.gz (labels)")
+def _(work: Path) -> None:
+    read(_corrupted_gz(work), labels=True)
+
+
+@case("gzip", "64 bytes overwritten inside a .mgz")
+def _(work: Path) -> None:
+    import nibabel as nib
+
+    data = (np.arange(40 * 40 * 40).reshape(40, 40, 40) % 5).astype(np.int32)
+    nib.save(nib.MGHImage(data, np.eye(4)), str(work / "crc.mgz"))
+    raw = bytearray((work / "crc.mgz").read_bytes())
+    raw[len(raw) // 2: len(raw) // 2 + 64] = bytes(64)
+    (work / "crc.mgz").write_bytes(bytes(raw))
+    read(work / "crc.mgz")
+
+
+@case("gzip", "trailing CRC flipped in a .nii.gz")
+def _(work: Path) -> None:
+    path = save_nifti(work / "crc2.nii.gz", np.ones((20, 20, 20), np.int16))
+    raw = bytearray(path.read_bytes())
+    raw[-8] ^= 0xFF
+    path.write_bytes(bytes(raw))
+    read(path)
+
+
+@case("gzip", "an intact .nii.gz", expect="accept")
+def _(work: Path) -> None:
+    from needlesim.anatomy.io import read_labels
+
+    data = (np.arange(30 * 31 * 32).reshape(30, 31, 32) % 4).astype(np.int16)
+    got, _ = read_labels(save_nifti(work / "intact.nii.gz", data))
+    if not np.array_equal(got, data):
+        raise SilentWrong("labels read back differ")
+
+
+# ---------------------------------------------------------------------------- issue 28: drawing plans
+def _bar_scene(work: Path) -> Path:
+    from needlesim.scene import Scene
+
+    path = work / "bar.npz"
+    if not path.exists():
+        labels = np.zeros((40, 40, 40), np.uint8)
+        labels[:, 18:23, 18:23] = 2
+        labels[16:25, 16:25, 4:12] = 3
+        Scene.from_labels(labels).save(path)
+    return path
+
+
+def _lying_plan(work: Path) -> Path:
+    """A plan through the bar scene's vessel that claims "reached" with a valid verdict."""
+    from needlesim.planners import make_planner
+
+    plan = make_planner("straight").plan(load(_bar_scene(work)), np.array([20.0, 20.0, 38.0]))
+    path = plan.save_json(work / "lying.json")
+    data = json.loads(path.read_text())
+    data["status"], data["reached_target"] = "reached", True
+    data["info"]["validation"].update(valid=True, reason="ok", failure=None, step=None, structure=None)
+    path.write_text(json.dumps(data))
+    return path
+
+
+def _far_plan(work: Path) -> Path:
+    data = json.loads(_lying_plan(work).read_text())
+    data["poses"] = [[1e300, 20.0, 20.0 - 5 * i, *pose[3:]] for i, pose in enumerate(data["poses"])]
+    (work / "far-plan.json").write_text(json.dumps(data))
+    return work / "far-plan.json"
+
+
+def _other_scene_plan(work: Path) -> Path:
+    from needlesim.planners import make_planner
+    from needlesim.synthetic import toy_scene
+
+    path = work / "other-scene-plan.json"
+    make_planner("straight").plan(toy_scene(seed=5, shape=(72, 72, 72)), np.array([60.0, 60.0, 68.0])).save_json(path)
+    return path
+
+
+_DRAW = {
+    "render": lambda work, plan: ["render", "--scene", str(_bar_scene(work)), "--plan", str(plan), "--width", "96",
+                                  "--height", "64", "--max-triangles", "2000", "--out", str(work / "drawn.png")],
+    "slices": lambda work, plan: ["slices", "--scene", str(_bar_scene(work)), "--plan", str(plan), "--out",
+                                  str(work / "slices.png")],
+    "export": lambda work, plan: ["export", "--scene", str(_bar_scene(work)), "--plan", str(plan), "--out",
+                                  str(work / "export")],
+    "view": lambda work, plan: ["view", "--scene", str(_bar_scene(work)), "--plan", str(plan), "--max-triangles",
+                                "2000", "--out", str(work / "view.html")],
+}
+
+for _command in _DRAW:
+    def _run_far(work: Path, command: str = _command) -> None:
+        cli(_DRAW[command](work, _far_plan(work)))
+
+    def _run_other(work: Path, command: str = _command) -> None:
+        cli(_DRAW[command](work, _other_scene_plan(work)))
+
+    def _run_lying(work: Path, command: str = _command) -> None:
+        with warnings_shown():
+            code, _, err = cli_output(_DRAW[command](work, _lying_plan(work)))
+        if "validator" not in err:
+            raise SilentWrong(f"exit {code}: drawn as the file claims (reached), without a warning")
+
+    case("drawing", f"{_command}: a plan at 1e300 mm")(_run_far)
+    case("drawing", f"{_command}: a plan from another (larger) scene")(_run_other)
+    case("drawing", f"{_command}: a plan claiming 'reached' through a vessel", expect="accept")(_run_lying)
+
+
+@case("drawing", "slices --center 1e6 30 30")
+def _(work: Path) -> None:
+    cli(["slices", "--scene", str(toy_path(work)), "--center", "1e6", "30", "30", "--out", str(work / "c.png")])
+
+
+@case("drawing", "slices of a valid plan", expect="accept")
+def _(work: Path) -> None:
+    with warnings_shown():
+        code, _, err = cli_output(["slices", "--scene", str(toy_path(work)), "--plan", str(plan_file(work)), "--out",
+                                   str(work / "ok-slices.png")])
+    if code != 0 or "validator" in err:
+        raise SilentWrong(f"exit {code}: {err[-200:]}")
+
+
+@case("drawing", "env.step with a complex action")
+def _(work: Path) -> None:
+    from needlesim.env import NeedleSteeringEnv
+
+    env = NeedleSteeringEnv(scenes=[str(toy_path(work))])
+    env.reset(seed=0)
+    env.step(np.array([0.5 + 0.5j]))
+
+
+# ---------------------------------------------------------------------------- issue 28: concurrency
+@case("concurrency", "two needlesim evaluate runs into the same --out", expect="accept")
+def _(work: Path) -> None:
+    out = work / "eval-twice"
+    command = [sys.executable, "-m", "needlesim", "evaluate", "--planners", "straight", "--scenes",
+               str(toy_path(work)), str(toy_path(work, seed=1)), "--starts-per-scene", "3", "--workers", "0",
+               "--no-progress", "--no-save-plans", "--out", str(out)]
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    runs = [subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+            for _ in range(2)]
+    results = [(run.wait(timeout=600), run.stderr.read()) for run in runs]
+    for code, err in results:
+        if "Traceback" in err:
+            raise RuntimeError(f"traceback printed: {err[-300:]}")
+        if code not in (0, 2) or (code == 2 and "in use" not in err):
+            raise SilentWrong(f"exit {code}: {err.strip().splitlines()[-1:]}")
+    from needlesim.evaluation.runner import ResultStore
+
+    rows = ResultStore(out / "plans.csv").load()
+    if len(rows) != 6 or rows.duplicated(subset=[c for c in ("scene_id", "start_index", "planner") if c in rows]).any():
+        raise SilentWrong(f"plans.csv holds {len(rows)} rows, not the 6 problems once each")
+    if sorted(code for code, _ in results) != [0, 2]:
+        raise SilentWrong(f"exit codes {[code for code, _ in results]}: both ran into the same folder")
+
+
 # ---------------------------------------------------------------------------- running
-def run_cases(start: int, work: Path) -> None:
-    """Worker: run cases from ``start`` on, printing BEGIN/END lines (a crash leaves a BEGIN)."""
-    for index in range(start, len(CASES)):
+def run_cases(indices: list[int], work: Path, memory_gib: float) -> None:
+    """Worker: run the cases ``indices``, printing BEGIN/END lines (a crash or hang leaves a BEGIN)."""
+    import resource
+
+    if memory_gib > 0:
+        limit = int(memory_gib * 2**30)
+        resource.setrlimit(resource.RLIMIT_DATA, (limit, limit))
+    for index in indices:
         item = CASES[index]
         print(f"BEGIN {index}", flush=True)
         outcome, detail = classify(item, work)
@@ -708,56 +1167,101 @@ def classify(item: Case, work: Path) -> tuple[str, str]:
     return ("accepted", "") if item.expect == "accept" else ("silent-wrong", "accepted a bad input")
 
 
-def drive(work: Path) -> list[dict]:
+def _worker_lines(process: subprocess.Popen) -> "queue.Queue[str | None]":
+    """A queue of the worker's stdout lines (None at its end); stderr is drained and dropped."""
+    lines: "queue.Queue[str | None]" = queue.Queue()
+
+    def pump() -> None:
+        for line in process.stdout:  # type: ignore[union-attr]
+            lines.put(line.rstrip("\n"))
+        lines.put(None)
+
+    threading.Thread(target=pump, daemon=True).start()
+    threading.Thread(target=lambda: process.stderr.read(), daemon=True).start()  # type: ignore[union-attr]
+    return lines
+
+
+def drive(work: Path, indices: list[int], case_timeout: float, memory_gib: float) -> list[dict]:
+    """Run the cases ``indices`` in worker processes; a worker that dies or hangs in a case is
+    replaced and the next case goes on."""
     results: dict[int, tuple[str, str]] = {}
-    start = 0
     env = dict(os.environ, PYTHONPATH=str(REPO), MUJOCO_GL="egl", PYOPENGL_PLATFORM="egl")
-    while start < len(CASES):
-        process = subprocess.run([sys.executable, __file__, "--worker", str(start), "--work", str(work)],
-                                 capture_output=True, text=True, env=env, timeout=1800)
-        current = None
-        for line in process.stdout.splitlines():
+    pending = list(indices)
+    while pending:
+        process = subprocess.Popen(
+            [sys.executable, __file__, "--worker", ",".join(map(str, pending)), "--work", str(work),
+             "--memory-limit", str(memory_gib)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
+        lines = _worker_lines(process)
+        current, started = None, 0.0
+        while True:
+            try:
+                line = lines.get(timeout=1.0)
+            except queue.Empty:
+                if current is not None and time.monotonic() - started > case_timeout:
+                    os.killpg(process.pid, signal.SIGKILL)
+                    results[current] = ("hang", f"still running after {case_timeout:g} s")
+                    current = None
+                    break
+                continue
+            if line is None:
+                break
             if line.startswith("BEGIN "):
-                current = int(line.split()[1])
+                current, started = int(line.split()[1]), time.monotonic()
             elif line.startswith("END "):
                 _, index, payload = line.split(" ", 2)
                 results[int(index)] = tuple(json.loads(payload))  # type: ignore[assignment]
                 current = None
-        if current is None:
-            if len(results) < len(CASES) and process.returncode != 0:
-                raise RuntimeError(f"audit worker failed outside a case:\n{process.stderr[-2000:]}")
-            break
-        results[current] = ("crash", f"interpreter died (exit {process.returncode})")
-        start = current + 1
+        process.wait()
+        if current is not None:
+            results[current] = ("crash", f"interpreter died (exit {process.returncode})")
+        left = [i for i in pending if i not in results]
+        if left and len(left) == len(pending):
+            raise RuntimeError(f"audit worker failed outside a case (exit {process.returncode})")
+        pending = left
     rows = []
-    for index, item in enumerate(CASES):
+    for index in indices:
+        item = CASES[index]
         outcome, detail = results[index]
         rows.append({"group": item.group, "case": item.name, "expect": item.expect, "outcome": outcome,
                      "detail": detail})
     return rows
 
 
+OUTCOMES = ("clear error", "accepted", "crash", "traceback", "hang", "silent-wrong")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--json", type=Path, default=None, help="also write every case's outcome here")
-    parser.add_argument("--worker", type=int, default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--groups", nargs="+", default=None, help="only the cases of these groups")
+    parser.add_argument("--case-timeout", type=float, default=90.0, help="seconds before a case counts as a hang")
+    parser.add_argument("--memory-limit", type=float, default=6.0, help="worker data limit, GiB (0: none)")
+    parser.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--work", type=Path, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.worker is not None:
-        run_cases(args.worker, args.work)
+        run_cases([int(i) for i in args.worker.split(",")], args.work, args.memory_limit)
         return 0
+    indices = [i for i, item in enumerate(CASES) if args.groups is None or item.group in args.groups]
     with tempfile.TemporaryDirectory(prefix="needlesim-audit-") as folder:
-        rows = drive(Path(folder))
+        rows = drive(Path(folder), indices, args.case_timeout, args.memory_limit)
     for row in rows:
-        print(f"[{row['outcome']:>12}] {row['group']:<8} {row['case']}" + (f"  ({row['detail']})" if row["outcome"]
+        print(f"[{row['outcome']:>12}] {row['group']:<11} {row['case']}" + (f"  ({row['detail']})" if row["outcome"]
               not in ("clear error", "accepted") else ""))
-    counts = {name: sum(r["outcome"] == name for r in rows)
-              for name in ("clear error", "accepted", "crash", "traceback", "silent-wrong")}
-    print(f"{len(rows)} inputs: {counts['clear error']} clear errors, {counts['accepted']} rightly accepted; "
-          f"crashes/tracebacks/silent-wrong: {counts['crash']}/{counts['traceback']}/{counts['silent-wrong']}")
+    counts = {name: sum(r["outcome"] == name for r in rows) for name in OUTCOMES}
+    groups = sorted({r["group"] for r in rows}, key=[c.group for c in CASES].index)
+    print("| group | inputs | clear errors | rightly accepted | crashes / tracebacks / hangs / silent-wrong |")
+    print("|---|---|---|---|---|")
+    for group in groups + [None]:
+        chosen = [r for r in rows if group is None or r["group"] == group]
+        c = {name: sum(r["outcome"] == name for r in chosen) for name in OUTCOMES}
+        label = "**total**" if group is None else group
+        print(f"| {label} | {len(chosen)} | {c['clear error']} | {c['accepted']} | "
+              f"{c['crash']} / {c['traceback']} / {c['hang']} / {c['silent-wrong']} |")
     if args.json is not None:
         args.json.write_text(json.dumps({"counts": counts, "cases": rows}, indent=1))
-    return 0 if counts["crash"] + counts["traceback"] + counts["silent-wrong"] == 0 else 1
+    return 0 if counts["crash"] + counts["traceback"] + counts["hang"] + counts["silent-wrong"] == 0 else 1
 
 
 if __name__ == "__main__":

@@ -281,9 +281,10 @@ def test_plan_entry_auto_round_trip_and_entry_map(tmp_path, column_scene, capsys
     assert plan.reached_target and np.allclose(plan.positions[0], search["chosen"]["entry_mm"], atol=1e-3)
     assert (tmp_path / "plan.mrk.json").exists()
 
-    assert main(["plan", "--scene", str(scene_path), "--planner", "straight", "--entry", "auto",
-                 "--candidates", "0"]) == 2
-    assert "K must be an integer >= 1" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_:  # a usage error of the parser: the bound is in --help
+        main(["plan", "--scene", str(scene_path), "--planner", "straight", "--entry", "auto", "--candidates", "0"])
+    assert exit_.value.code == 2
+    assert "--candidates: 0 is out of range" in capsys.readouterr().err
     assert main(["plan", "--scene", str(scene_path), "--planner", "straight", "--entry-cone", "5"]) == 2
     assert "only with --entry auto" in capsys.readouterr().err
 

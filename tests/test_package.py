@@ -46,16 +46,17 @@ def test_cli_reports_a_missing_scene_file_in_one_line(tmp_path, capsys):
 
 
 def test_cli_lets_programming_errors_surface(monkeypatch, capsys):
-    """A TypeError is a bug, not bad input: it propagates with its traceback (exit code 2
-    with a one-line message is for ValueError / FileNotFoundError only)."""
+    """A TypeError is a bug, not bad input: it is shown with its traceback and a request to
+    report it, exit code 1 (exit code 2 with a one-line message is for ValueError / OSError only)."""
     import needlesim.cli.scene as scene_commands
 
     def broken(args):
         raise TypeError("unsupported operand type(s) for +: 'int' and 'str'")
 
     monkeypatch.setattr(scene_commands, "_info", broken)
-    with pytest.raises(TypeError, match="unsupported operand"):
-        main(["info", "--scene", "whatever.npz"])
+    assert main(["info", "--scene", "whatever.npz"]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" in err and "TypeError: unsupported operand" in err and "please report it" in err
 
     def bad_input(args):
         raise ValueError("--scene: not a scene")
