@@ -21,7 +21,9 @@ Cone: the axis is the paper's insertion direction (inferior, scene -z: the inwar
 the top of the head the paper's region is drawn on). ``cone_deg = 0`` (default) inserts
 every candidate along it, as the paper; for ``cone_deg > 0`` each entry position is tried
 along the axis and along the direction toward the target, tilted at most ``cone_deg``.
-Policies start every episode in the insertion frame, so they accept only ``cone_deg = 0``.
+Policies plan from a tilted entry too: the episode starts in the candidate's orientation and
+observes in its start frame (:class:`needlesim.env.observations.StartFrame`: a tilted start
+looks to the policy like an untilted one with the target rotated about the entry).
 The straight rigid needle re-aims at the target whatever the cone (it is the rigid
 reference, not a steered needle), from entries whose line to the target points into the
 head (less than 90 degrees from inferior); its plan records the angle it used.
@@ -200,7 +202,8 @@ class NeedleModel:
         step_length, max_insertion, target_radius, needle_radius: mm.
         reaims: the planner chooses its own start direction (the straight needle), so the
             oracle judges the pose aimed at the target centre, with kappa 0.
-        fixed_orientation: the planner only starts in the insertion frame (policies).
+        fixed_orientation: the planner only starts in the insertion frame (a planner that says
+            so with a true ``fixed_orientation`` attribute; no built-in planner does).
     """
 
     kappa: float = DEFAULT_KAPPA
@@ -232,7 +235,7 @@ def planner_model(planner: Any) -> NeedleModel:
         values["kappa"] = float(kappa)
     if reaims:
         values["kappa"] = 0.0
-    return NeedleModel(reaims=reaims, fixed_orientation=env_config is not None, **values)
+    return NeedleModel(reaims=reaims, fixed_orientation=bool(getattr(planner, "fixed_orientation", False)), **values)
 
 
 # ---------------------------------------------------------------------- regions and poses

@@ -166,7 +166,7 @@ def test_search_ranks_by_the_objective_and_the_order_is_configurable(column_scen
     assert "minimise the path length" in result.to_dict()["objective"]["description"]
 
 
-def test_the_cone_tilts_candidates_toward_the_target_and_policies_refuse_it(open_scene):
+def test_the_cone_tilts_candidates_toward_the_target_and_fixed_orientation_planners_refuse_it(open_scene):
     region = resolve_region(open_scene, (34.0, 44.0, 20.0, 28.0))
     poses = candidate_poses(open_scene, region, TARGET, 20.0, 8)
     assert len(poses) == 8
@@ -178,6 +178,7 @@ def test_the_cone_tilts_candidates_toward_the_target_and_policies_refuse_it(open
     class FakePolicy:
         name = "sac"
         env_config = object()
+        fixed_orientation = True
 
     with pytest.raises(ValueError, match="insertion frame"):
         search_entries(open_scene, FakePolicy(), config=EntrySearchConfig(cone_deg=10.0, region=(34, 44, 20, 28)))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -88,8 +89,9 @@ def test_missing_model_and_wrong_config(tmp_path: Path, model_dir: Path) -> None
 
 def test_starts_the_policy_cannot_take(scene: Scene, model_dir: Path) -> None:
     planner = make_planner("ppo", model_path=model_dir / "model.zip")
-    with pytest.raises(ValueError, match="insertion frame"):
-        planner.plan(scene, Pose(START, (0.0, 0.0, 0.0, 1.0)))
+    tilted = Pose(START, (math.cos(0.5 * math.radians(170.0)), 0.0, 0.0, math.sin(0.5 * math.radians(170.0))))
+    plan = planner.plan(scene, tilted)  # a tilted start is taken (10 deg from inferior), not refused
+    np.testing.assert_allclose(plan.poses[0, 3:], tilted.quaternion)
     assert planner.plan(scene, (-5.0, 0.0, 0.0)).status == "no_plan"
     sideways = planner.plan(scene, START, np.array([30.0, 55.0, 55.0]))
     assert sideways.status == "no_plan" and "turning torus" in sideways.info["reason"]

@@ -26,7 +26,7 @@ from needlesim.collision import advance
 from needlesim.entry import StartRegion
 from needlesim.env.clearance import GridClearance, clearance_grids
 from needlesim.env.config import EnvConfig
-from needlesim.env.observations import ObservationBuilder, observation_layout
+from needlesim.env.observations import ObservationBuilder, StartFrame, observation_layout
 from needlesim.env.rewards import (
     arc_sphere_entry,
     decide_termination,
@@ -51,7 +51,15 @@ _STATUS = {
     "out_of_bounds": "out_of_bounds",
     "max_depth": "max_depth",
 }
-_RESET_OPTIONS = ("scene", "start")
+_RESET_OPTIONS = ("scene", "start", "orientation")
+
+
+def _checked_orientation(value: Any) -> tuple[float, float, float, float]:
+    """``options["orientation"]`` as a unit scalar-last quaternion, or a ValueError naming it."""
+    q = np.asarray(value, dtype=np.float64).reshape(-1)
+    if q.shape != (4,) or not np.all(np.isfinite(q)) or abs(float(np.linalg.norm(q)) - 1.0) > 1e-6:
+        raise ValueError(f"options['orientation'] must be a unit (4,) quaternion (x, y, z, w), got {value!r}")
+    return tuple(float(v) for v in q)
 _REACHABLE_CANDIDATES = 64
 _INSERTION_DIRECTION = (0.0, 0.0, -1.0)  # tip_direction of INSERTION_QUATERNION
 
@@ -159,6 +167,7 @@ class NeedleSteeringEnv(gym.Env):
         self.scene: Scene | None = None
         self.scene_index: int | None = None
         self.pose: Pose | None = None
+        self._start_frame: StartFrame | None = None
         self._termination: str | None = None
         self._poses: list[np.ndarray] = []
         self._actions: list[float] = []
@@ -296,7 +305,10 @@ class NeedleSteeringEnv(gym.Env):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Start an episode. ``options``: ``"scene"`` (int index into the cohort) and/or
-        ``"start"`` ((3,) mm start point) pin what is otherwise drawn from ``np_random``."""
+        ``"start"`` ((3,) mm start point) pin what is otherwise drawn from ``np_random``;
+        ``"orientation"`` ((4,) unit world quaternion, scalar-last; default the insertion
+        frame) starts the tip tilted, observed in its start frame
+        (:class:`~needlesim.env.observations.StartFrame`)."""
         super().reset(seed=seed)
         options = dict(options or {})
         unknown = sorted(set(options) - set(_RESET_OPTIONS))
@@ -315,7 +327,10 @@ class NeedleSteeringEnv(gym.Env):
         self._context = context
         self.scene = context.scene
         self.scene_index = index
-        self.pose = Pose(start, INSERTION_QUATERNION)
+        orientation = options.get("orientation")
+        orientation = INSERTION_QUATERNION if orientation is None else _checked_orientation(orientation)
+        self.pose = Pose(start, orientation)
+        self._start_frame = StartFrame.of(start, orientation)
         self._bevel = 0.0
         self._depth = 0.0
         self._last_action = 0.0
@@ -354,7 +369,8 @@ class NeedleSteeringEnv(gym.Env):
     def _observe(self) -> np.ndarray:
         assert self._context is not None and self.pose is not None
         return self._context.builder(
-            self.pose.position, self.pose.quaternion, self._bevel, self._depth, self._last_action
+            self.pose.position, self.pose.quaternion, self._bevel, self._depth, self._last_action,
+            self._start_frame,
         )
 
     def _curvature_for(self, action: Any) -> float:

@@ -12,8 +12,9 @@ name       size meaning (scene frame is the RAS volume frame, mm)
 position   3    tip position ``(p - c) / h``: ``c`` centre, ``h`` half-size of the volume
                 box, so the volume maps to [-1, 1]; clipped to [-1.5, 1.5] (the last step
                 of an episode may leave the volume)
-orientation 4   tip quaternion relative to the insertion frame, scalar-last, sign chosen
-                so ``q4 >= 0``; ``(0, 0, 0, 1)`` at every reset as in the paper
+orientation 4   tip quaternion relative to the episode's start frame (the insertion frame
+                unless the episode starts tilted, see below), scalar-last, sign chosen so
+                ``q4 >= 0``; ``(0, 0, 0, 1)`` at every reset as in the paper
 goal_tip   3    target minus tip, in the tip frame (x, y = lateral, +y the bevel side at
                 zero roll, z = ahead), divided by ``max_insertion``; clipped to [-2, 2]
 goal_distance 1 distance tip-target divided by ``max_insertion``; clipped to [0, 3]
@@ -34,6 +35,15 @@ goal_distance (11); ``"clearance"`` = goal + clearance, probes (12 + K*M, 36 by 
 bevel directions and ahead of the tip, target direction and distance in the tip frame,
 insertion so far, last action). A tuple of feature names is a mode too.
 
+**Tilted starts** (:class:`StartFrame`). An episode may start in another orientation than the
+insertion frame (an angled insertion). Its ``position`` and ``orientation`` features are then
+those of the *virtual* untilted episode: the rigid rotation about the start point that takes
+the start frame onto the insertion frame maps the tip to ``s + R (p - s)`` and its frame to
+``R q``; the tip-frame features (``goal_tip``, ``goal_distance``, ``bevel``, the increments)
+are the same in both, and ``clearance``/``probes`` measure the real anatomy. A policy trained
+from untilted starts so sees a tilted start as an untilted one with the target rotated about
+the start. For a start in the insertion frame nothing changes, bit for bit.
+
 :func:`batch_observations` builds the same vectors for N needles at once (the vector
 environment and the fast policy rollout).
 """
@@ -42,11 +52,12 @@ from __future__ import annotations
 
 import functools
 import math
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
 
-from needlesim.kinematics import INSERTION_QUATERNION, arc_offsets, frame_columns
+from needlesim.kinematics import INSERTION_QUATERNION, arc_offsets, frame_columns, rotation_matrix
 
 if TYPE_CHECKING:  # pragma: no cover
     from needlesim.env.clearance import GridClearance
@@ -56,6 +67,7 @@ __all__ = [
     "FEATURES",
     "OBSERVATION_MODES",
     "ObservationBuilder",
+    "StartFrame",
     "batch_observations",
     "observation_layout",
     "relative_quaternion",
@@ -139,9 +151,43 @@ def _conjugate(q: Sequence[float]) -> tuple[float, float, float, float]:
 _INSERTION_CONJ = _conjugate(INSERTION_QUATERNION)
 
 
-def relative_quaternion(world: Sequence[float]) -> tuple[float, float, float, float]:
-    """Orientation relative to the insertion frame, ``conj(q_ins) * q_world``, with q4 >= 0."""
-    ax, ay, az, aw = _INSERTION_CONJ
+@dataclass(frozen=True)
+class StartFrame:
+    """The start pose of an episode that does not start in the insertion frame.
+
+    Attributes:
+        position: (3,) start point, mm.
+        quaternion: (4,) world start orientation, scalar-last, unit.
+        rotation: (3, 3) the rotation ``R`` taking the start frame onto the insertion frame
+            (``R = R(q_ins) R(q_start)^T``), applied about ``position``.
+    """
+
+    position: np.ndarray
+    quaternion: np.ndarray
+    rotation: np.ndarray
+
+    @classmethod
+    def of(cls, position: Sequence[float], quaternion: Sequence[float]) -> "StartFrame | None":
+        """The frame of a start pose, or ``None`` when ``quaternion`` is exactly the insertion
+        frame (then every observation is the untilted one, bit for bit)."""
+        q = np.asarray(quaternion, dtype=np.float64).reshape(4)
+        if tuple(q.tolist()) == tuple(INSERTION_QUATERNION):
+            return None
+        rotation = rotation_matrix(INSERTION_QUATERNION) @ rotation_matrix(q).T
+        return cls(np.asarray(position, dtype=np.float64).reshape(3).copy(), q.copy(), rotation)
+
+    def virtual_position(self, position: np.ndarray) -> np.ndarray:
+        """``s + R (p - s)`` of (..., 3) tip positions, mm."""
+        return self.position + (np.asarray(position, dtype=np.float64) - self.position) @ self.rotation.T
+
+    def relative(self, world: Sequence[float]) -> tuple[float, float, float, float]:
+        """Orientation relative to the start frame, ``conj(q_start) * q_world``, with q4 >= 0."""
+        return _relative_to(_conjugate(self.quaternion.tolist()), world)
+
+
+def _relative_to(conj: Sequence[float], world: Sequence[float]) -> tuple[float, float, float, float]:
+    """``conj * world`` (scalar-last), sign chosen so the scalar part is >= 0."""
+    ax, ay, az, aw = conj
     bx, by, bz, bw = world
     x = aw * bx + ax * bw + ay * bz - az * by
     y = aw * by - ax * bz + ay * bw + az * bx
@@ -150,6 +196,11 @@ def relative_quaternion(world: Sequence[float]) -> tuple[float, float, float, fl
     if w < 0.0:
         return (-x, -y, -z, -w)
     return (x, y, z, w)
+
+
+def relative_quaternion(world: Sequence[float]) -> tuple[float, float, float, float]:
+    """Orientation relative to the insertion frame, ``conj(q_ins) * q_world``, with q4 >= 0."""
+    return _relative_to(_INSERTION_CONJ, world)
 
 
 class ObservationBuilder:
@@ -187,20 +238,23 @@ class ObservationBuilder:
 
     def __call__(
         self, position: np.ndarray, quaternion: np.ndarray, bevel: float, depth: float,
-        last_action: float = 0.0,
+        last_action: float = 0.0, start: StartFrame | None = None,
     ) -> np.ndarray:
         """Observation of a tip at ``position`` (3,) mm with world ``quaternion`` (4,),
         absolute ``bevel`` angle (rad), ``depth`` (mm inserted so far) and the previous
-        action ``last_action`` in [-1, 1]."""
+        action ``last_action`` in [-1, 1]; ``start``: the episode's tilted start frame
+        (``position`` and ``orientation`` are then the virtual untilted episode's)."""
         out = np.empty(self.size, dtype=np.float32)
         frame = None
         i = 0
         for name in self.features:
             n = self.sizes[name]
             if name == "position":
-                out[i:i + 3] = (position - self.centre) / self.half
+                seen = position if start is None else start.virtual_position(position)
+                out[i:i + 3] = (seen - self.centre) / self.half
             elif name == "orientation":
-                out[i:i + 4] = relative_quaternion(quaternion.tolist())
+                out[i:i + 4] = (relative_quaternion(quaternion.tolist()) if start is None
+                                else start.relative(quaternion.tolist()))
             elif name == "goal_tip":
                 if frame is None:
                     frame = frame_columns(quaternion.tolist())
@@ -262,6 +316,8 @@ def batch_observations(
     targets: np.ndarray,
     clearance: "Callable[[np.ndarray, np.ndarray], np.ndarray] | None" = None,
     tip_clearance: np.ndarray | None = None,
+    start_positions: np.ndarray | None = None,
+    start_quaternions: np.ndarray | None = None,
 ) -> np.ndarray:
     """(N, D) float32 observations of N needles, the batched :class:`ObservationBuilder`.
 
@@ -276,6 +332,9 @@ def batch_observations(
             features only.
         tip_clearance: (N,) ``clearance(positions, arange(N))`` if the caller has it already
             (the vector environment's step computes it for ``info["clearance"]``).
+        start_positions, start_quaternions: (N, 3) mm and (N, 4) start poses of the episodes
+            (:class:`StartFrame`: rows not starting in the insertion frame observe the virtual
+            untilted episode); None: every row starts in the insertion frame.
     """
     features, sizes, low, high, local = _batch_layout(config)
     n = positions.shape[0]
@@ -285,12 +344,20 @@ def batch_observations(
     frame = None
     i = 0
     rows = np.arange(n)
+    tilted = np.zeros(n, dtype=bool)
+    if start_quaternions is not None:
+        tilted = np.any(np.asarray(start_quaternions) != np.asarray(INSERTION_QUATERNION), axis=1)
     for name in features:
         size = sizes[name]
         if name == "position":
             out[:, i:i + 3] = (positions - centres) / halves
+            if tilted.any():
+                out[tilted, i:i + 3] = (_virtual_positions(positions[tilted], start_positions[tilted],
+                                                           start_quaternions[tilted]) - centres[tilted]) / halves[tilted]
         elif name == "orientation":
             out[:, i:i + 4] = _relative_quaternion_batch(q)
+            if tilted.any():
+                out[tilted, i:i + 4] = _relative_quaternion_batch(q[tilted], start_quaternions[tilted])
         elif name in ("goal_tip", "probes") and frame is None:
             frame = _frame_columns_batch(qx, qy, qz, qw)
         if name == "goal_tip":
@@ -340,9 +407,20 @@ def _batch_layout(config: "EnvConfig") -> tuple[tuple[str, ...], dict[str, int],
     return features, sizes, low, high, local
 
 
-def _relative_quaternion_batch(q: np.ndarray) -> np.ndarray:
-    """Batched :func:`relative_quaternion` of (N, 4) world quaternions."""
-    ax, ay, az, aw = _INSERTION_CONJ
+def _virtual_positions(positions: np.ndarray, starts: np.ndarray, start_quaternions: np.ndarray) -> np.ndarray:
+    """Batched :meth:`StartFrame.virtual_position`: (M, 3) tips of episodes started at
+    ``starts`` (M, 3) in ``start_quaternions`` (M, 4)."""
+    rotation = rotation_matrix(INSERTION_QUATERNION) @ np.swapaxes(rotation_matrix(start_quaternions), -1, -2)
+    return starts + np.einsum("mij,mj->mi", rotation, positions - starts)
+
+
+def _relative_quaternion_batch(q: np.ndarray, start_quaternions: np.ndarray | None = None) -> np.ndarray:
+    """Batched :func:`relative_quaternion` of (N, 4) world quaternions (relative to the
+    insertion frame, or to each row's start orientation)."""
+    if start_quaternions is None:
+        ax, ay, az, aw = _INSERTION_CONJ
+    else:
+        ax, ay, az, aw = -start_quaternions[:, 0], -start_quaternions[:, 1], -start_quaternions[:, 2], start_quaternions[:, 3]
     bx, by, bz, bw = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
     x = aw * bx + ax * bw + ay * bz - az * by
     y = aw * by - ax * bz + ay * bw + az * bx

@@ -90,6 +90,8 @@ class NeedleBatch:
         self._sagitta = sagitta(config.step_length, config.kappa)
         self.position = np.zeros((n, 3))
         self.quaternion = np.tile(np.asarray(INSERTION_QUATERNION, dtype=np.float64), (n, 1))
+        self.start_position = np.zeros((n, 3))
+        self.start_quaternion = self.quaternion.copy()
         self.bevel = np.zeros(n)
         self.depth = np.zeros(n)
         self.last_action = np.zeros(n)
@@ -103,12 +105,17 @@ class NeedleBatch:
         self._tip_clearance: np.ndarray | None = None  # grid clearance at the tips after step()
 
     # ------------------------------------------------------------------ state
-    def place(self, rows: np.ndarray | Sequence[int], scenes: np.ndarray | Sequence[int], starts: np.ndarray) -> None:
-        """Start needles ``rows`` on ``scenes`` at ``starts`` (M, 3) mm in the insertion frame."""
+    def place(self, rows: np.ndarray | Sequence[int], scenes: np.ndarray | Sequence[int], starts: np.ndarray,
+              quaternions: np.ndarray | None = None) -> None:
+        """Start needles ``rows`` on ``scenes`` at ``starts`` (M, 3) mm in the insertion frame,
+        or in ``quaternions`` (M, 4) (unit, scalar-last: tilted starts, observed in their start
+        frame as the single environment's ``options["orientation"]``)."""
         rows = np.asarray(rows, dtype=np.int64)
         self.scene[rows] = scenes
         self.position[rows] = starts
-        self.quaternion[rows] = INSERTION_QUATERNION
+        self.quaternion[rows] = INSERTION_QUATERNION if quaternions is None else quaternions
+        self.start_position[rows] = self.position[rows]
+        self.start_quaternion[rows] = self.quaternion[rows]
         self.bevel[rows] = 0.0
         self.depth[rows] = 0.0
         self.last_action[rows] = 0.0
@@ -127,17 +134,19 @@ class NeedleBatch:
         if rows is None:
             scenes, tip = self.scene, self._tip_clearance
             state = (self.position, self.quaternion, self.bevel, self.depth, self.last_action)
+            start = (self.start_position, self.start_quaternion)
         else:
             rows = np.asarray(rows, dtype=np.int64)
             scenes, tip = self.scene[rows], None
             state = (self.position[rows], self.quaternion[rows], self.bevel[rows], self.depth[rows],
                      self.last_action[rows])
+            start = (self.start_position[rows], self.start_quaternion[rows])
 
         def clearance(points: np.ndarray, owner: np.ndarray) -> np.ndarray:
             return self.bank(points, scenes[owner])
 
         return batch_observations(self.config, *state, self.centres[scenes], self.halves[scenes], self.targets[scenes],
-                                  clearance, tip_clearance=tip)
+                                  clearance, tip_clearance=tip, start_positions=start[0], start_quaternions=start[1])
 
     # ------------------------------------------------------------------ dynamics
     def rolls_for(self, actions: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

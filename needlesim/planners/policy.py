@@ -34,7 +34,7 @@ import numpy as np
 import yaml
 
 from needlesim.env import EnvConfig, GoalNeedleSteeringEnv, NeedleSteeringEnv
-from needlesim.kinematics import INSERTION_QUATERNION, Pose
+from needlesim.kinematics import Pose
 from needlesim.planners.base import (
     POLICY_ALGORITHMS,
     finish_plan,
@@ -242,14 +242,9 @@ class PolicyPlanner:
         """Why no rollout from ``pose`` can succeed (``start_problem``, ``target_problem``,
         then the solvability oracle when ``config.oracle``), or None: the one screen of
         :meth:`plan` and :meth:`plan_problems`. ``start_checked``: the start is known to pass
-        ``start_problem``. Raises ValueError naming ``argument`` for a pose that is not in
-        the insertion frame (a policy episode always starts there)."""
+        ``start_problem``. A tilted pose is fine: the episode starts in it and observes in
+        its start frame (:class:`~needlesim.env.observations.StartFrame`)."""
         config = self.env_config
-        if not np.allclose(np.abs(pose.quaternion @ np.asarray(INSERTION_QUATERNION)), 1.0, atol=1e-9):
-            raise ValueError(
-                f"{argument}: a policy episode always starts in the insertion frame "
-                f"{INSERTION_QUATERNION}; got orientation {pose.quaternion.tolist()}"
-            )
         problem = (None if start_checked else start_problem(scene, pose)) or target_problem(
             scene, pose, centre, config.target_radius, config.max_insertion, config.kappa
         )
@@ -260,8 +255,9 @@ class PolicyPlanner:
         return problem
 
     def plan(self, scene: "Scene", start: Any, target: Any = None) -> Plan:
-        """Roll the policy out from ``start`` (a position; the episode starts in the
-        insertion frame) toward ``target`` (default: the scene's target)."""
+        """Roll the policy out from ``start`` (a position: the episode starts in the
+        insertion frame; or a :class:`~needlesim.kinematics.Pose`, possibly tilted) toward
+        ``target`` (default: the scene's target)."""
         if self.config.samples > 1:  # the sampled rollouts run batched
             return self.plan_problems([(scene, [start], target)])[0][0]
         config = self.env_config
@@ -278,7 +274,8 @@ class PolicyPlanner:
             model = self._model
             limit = config.max_steps  # the env ends every episode by then (docs/planners.md)
             began = time.perf_counter()
-            observation, _ = env.reset(options={"scene": 0, "start": pose.position.copy()})
+            observation, _ = env.reset(options={"scene": 0, "start": pose.position.copy(),
+                                                "orientation": pose.quaternion.copy()})
             ended = False
             steps = 0
             while not ended and steps < limit:
@@ -371,7 +368,7 @@ class PolicyPlanner:
         results: list[list[Plan | None]] = []
         contexts: list[Any] = []
         context_index: dict[int, int] = {}
-        jobs: list[tuple[int, int, np.ndarray, Any]] = []  # (problem, slot, start, scene)
+        jobs: list[tuple[int, int, np.ndarray, Any]] = []  # (problem, slot, start pose (7,), scene)
         centres = []
         with _torch_threads(self.config.torch_threads):
             for p, (scene, starts, target) in enumerate(problems):
@@ -389,7 +386,7 @@ class PolicyPlanner:
                     if id(context) not in context_index:
                         context_index[id(context)] = len(contexts)
                         contexts.append(context)
-                    jobs.append((p, len(plans), pose.position.copy(), context_index[id(context)]))
+                    jobs.append((p, len(plans), pose.as_array(), context_index[id(context)]))
                     plans.append(None)
                 results.append(plans)
             if jobs:
@@ -404,10 +401,11 @@ class PolicyPlanner:
         config = self.env_config
         k = self.config.samples
         scene_of = np.repeat([j[3] for j in jobs], k)
-        starts = np.repeat(np.stack([j[2] for j in jobs]), k, axis=0)
+        poses = np.repeat(np.stack([j[2] for j in jobs]), k, axis=0)  # (M, 7) start poses
         explore = np.tile(np.arange(k) > 0, len(jobs))
-        records, elapsed = rollout(contexts, scene_of, starts, config, self._actor, self._bank(contexts),
-                                   explore=explore, rng=np.random.default_rng(self.config.seed))
+        records, elapsed = rollout(contexts, scene_of, poses[:, :3], config, self._actor, self._bank(contexts),
+                                   explore=explore, rng=np.random.default_rng(self.config.seed),
+                                   quaternions=poses[:, 3:])
         share = elapsed / len(jobs)
         info = {"model_path": str(self.model_path), "deterministic": k == 1, "her": False,
                 "observation": config.observation, "action_mode": config.action_mode,

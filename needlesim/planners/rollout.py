@@ -186,8 +186,11 @@ def rollout(
     bank: Any = None,
     explore: np.ndarray | None = None,
     rng: np.random.Generator | None = None,
+    quaternions: np.ndarray | None = None,
 ) -> tuple[list[dict[str, Any]], float]:
-    """Roll the actor out from ``starts`` (M, 3) mm, needle m on ``contexts[scene_of[m]]``.
+    """Roll the actor out from ``starts`` (M, 3) mm, needle m on ``contexts[scene_of[m]]``,
+    in the insertion frame or in ``quaternions`` (M, 4) (tilted starts, observed in their
+    start frame: :class:`~needlesim.env.observations.StartFrame`).
 
     ``bank``: the contexts' grid bank if already built. ``explore`` (M,) bool: needles whose
     every action is drawn with ``actor.sample(observations, rng)`` (a :class:`NumpyActor`)
@@ -207,7 +210,8 @@ def rollout(
     # Contact fractions only where the outcome depends on them: the same terminations (tested).
     batch = NeedleBatch(contexts, config, m, exact_fractions=False, bank=bank)
     began = time.perf_counter()
-    batch.place(np.arange(m), scene_of, np.asarray(starts, dtype=np.float64).reshape(m, 3))
+    batch.place(np.arange(m), scene_of, np.asarray(starts, dtype=np.float64).reshape(m, 3),
+                None if quaternions is None else np.asarray(quaternions, dtype=np.float64).reshape(m, 4))
     limit = config.max_steps + 1
     poses = np.empty((limit + 1, m, 7))
     bevels = np.empty((limit, m))
