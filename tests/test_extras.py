@@ -114,9 +114,9 @@ def test_a_core_install_plans_and_names_the_extra_for_the_rest(tmp_path):
     assert result.returncode == 0, result.stderr[-3000:]
     lines = result.stdout.strip().splitlines()[-5:]
     rrt, sac, train, policy, loaded = lines
-    assert rrt == ("2 error: an OMPL planner needs the 'ompl' extra (no module named 'ompl'): "
+    assert rrt == ("2 needlesim plan: error: an OMPL planner needs the 'ompl' extra (no module named 'ompl'): "
                    "pip install 'needlesim[ompl]'"), rrt
-    assert sac.startswith("2 error: ") and "needs the 'train' extra" in sac, sac
+    assert sac.startswith("2 needlesim plan: error: this command needs the 'train' extra"), sac
     assert train.startswith("2 error: this command needs the 'train' extra"), train
     assert policy.startswith("MissingExtraError load_policy('sac') needs the 'train' extra"), policy
     assert loaded == "loaded []", loaded
