@@ -26,6 +26,7 @@ from needlesim.planners.base import (
     POLICY_PLANNERS,
     SAMPLING_ALGORITHMS,
     no_plan,
+    resolve_target,
 )
 
 _SEARCH_ALGORITHMS = OMPL_ALGORITHMS + SAMPLING_ALGORITHMS
