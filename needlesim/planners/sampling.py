@@ -77,6 +77,7 @@ from needlesim.planners.ompl import sampling_bounds
 from needlesim.plan import Plan
 from needlesim.task import PAPER_TASK
 from needlesim.env.clearance import GridClearance
+from needlesim.planners import kernels as kn
 
 if TYPE_CHECKING:
     from needlesim.scene import Scene
@@ -120,6 +121,9 @@ class SamplingConfig:
         path_bias: aorrt only, once a solution exists: fraction of the non-goal samples drawn
             around the best path's nodes (Gaussian, one step length wide), the rest uniform.
         max_nodes: the search stops when the tree holds this many nodes.
+        compiled: run the inner loops as numba kernels (:mod:`needlesim.planners.kernels`);
+            False, or numba missing or failing to build (a warning says so), runs the numpy
+            path. Both give the same plans (tests/test_kernels.py).
     """
 
     time_limit: float = 1.0
@@ -143,6 +147,7 @@ class SamplingConfig:
     clearance_reference: float = 5.0
     path_bias: float = 0.3
     max_nodes: int = 500_000
+    compiled: bool = True
 
     def __post_init__(self) -> None:
         if self.needle not in NEEDLE_KINDS:
@@ -167,6 +172,8 @@ class SamplingConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"SamplingConfig.{name} must be an int >= 1, got {value!r}")
+        if not isinstance(self.compiled, bool):
+            raise ValueError(f"SamplingConfig.compiled must be a bool, got {self.compiled!r}")
         if self.seed is not None and (isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0):
             raise ValueError(f"SamplingConfig.seed must be None or an int >= 0, got {self.seed!r}")
 
@@ -301,6 +308,18 @@ def arc_distance(positions: np.ndarray, headings: np.ndarray, points: np.ndarray
     return length, curvature
 
 
+def kernel_context(scene: "Scene", grid: Any) -> "tuple[kn.Kernels, kn.GridPack] | None":
+    """The compiled kernels and the scene's packed grids (cached on the scene), or None when
+    the kernels are unavailable (numpy path; :func:`needlesim.planners.kernels.load_kernels`
+    warns). Called before a search's clock starts: compiling or loading the kernels is
+    set-up, like the scene's grids."""
+    kernels = kn.load_kernels()
+    if kernels is None:
+        return None
+    names = tuple(grid.names) if grid is not None else ()
+    return kernels, scene.cached(("kernel_grid_pack", names), lambda: kn.pack_grid(grid))
+
+
 class SamplingPlanner:
     """``fastrrt`` or ``aorrt`` (see the module docstring).
 
@@ -354,7 +373,8 @@ class SamplingPlanner:
         prepare_scene(scene, pose)
 
         grid = GridClearance(scene) if scene.obstacles else None
-        search = _Search(scene, config, pose, centre, rng, grid, anytime=self.algorithm == "aorrt")
+        compiled = kernel_context(scene, grid) if config.compiled else None
+        search = _Search(scene, config, pose, centre, rng, grid, anytime=self.algorithm == "aorrt", compiled=compiled)
         node, info = search.run()
         elapsed = info.pop("elapsed")
         info.update({"algorithm": self.algorithm, "seed": config.seed, "time_limit": config.time_limit,
@@ -384,7 +404,8 @@ class _Search:
     """One tree search (the state of a single plan)."""
 
     def __init__(self, scene: "Scene", config: SamplingConfig, start: Pose, target: np.ndarray,
-                 rng: np.random.Generator, grid: Any, *, anytime: bool) -> None:
+                 rng: np.random.Generator, grid: Any, *, anytime: bool,
+                 compiled: "tuple[kn.Kernels, kn.GridPack] | None" = None) -> None:
         self.scene, self.config, self.start, self.target, self.rng, self.grid = scene, config, start, target, rng, grid
         self.anytime = anytime
         self.bounds = sampling_bounds(scene, start.position, target, config.bounds_margin)
@@ -401,6 +422,9 @@ class _Search:
         self.best_node: int | None = None
         self.history: list[list[float]] = []
         self.counts = {"iterations": 0, "propagations": 0, "grid_cleared": 0, "exact_checks": 0}
+        self.compiled = compiled
+        if compiled is not None:
+            self._setup_kernels()
 
     # -- geometry ---------------------------------------------------------------
     def _grid_clearance(self, points: np.ndarray) -> np.ndarray:
@@ -532,6 +556,9 @@ class _Search:
     def iterate(self) -> None:
         """Grow the tree: one step toward each usable sample (best of the tried controls),
         then up to ``extend_steps - 1`` more aimed steps along each new branch."""
+        if self.compiled is not None:
+            self._iterate_compiled()
+            return
         config, tree = self.config, self.tree
         self.counts["iterations"] += 1
         samples, n_goal = self._samples(config.batch_size)
@@ -565,6 +592,115 @@ class _Search:
             # within the cost bound becomes a candidate solution (AO-RRT samples alone rarely
             # end one that beats a near-optimal first solution).
             self._extend(new, np.broadcast_to(self.target, new.shape[:1] + (3,)).copy(), self.max_steps)
+
+    # -- the compiled path (numba kernels; the same steps as the numpy methods above) -----
+    def _setup_kernels(self) -> None:
+        """Parameter vectors and the pending-step buffers of the kernels."""
+        config = self.config
+        fp = np.zeros(kn.F_SIZE)
+        fp[[kn.F_L, kn.F_KAPPA, kn.F_RADIUS, kn.F_MAX_INS, kn.F_NEEDLE_R, kn.F_ERROR, kn.F_EXEMPTION, kn.F_CW,
+            kn.F_CREF]] = (config.step_length, config.kappa, config.target_radius, config.max_insertion,
+                           config.needle_radius, self.error, config.entry_exemption, config.clearance_weight,
+                           config.clearance_reference)
+        fp[kn.F_INNER0:kn.F_INNER0 + 3], fp[kn.F_INNER1:kn.F_INNER1 + 3] = self.inner
+        fp[kn.F_TARGET:kn.F_TARGET + 3], fp[kn.F_START:kn.F_START + 3] = self.target, self.start.position
+        self.fp = fp
+        self.ip = np.array([config.needle == "variable", self.max_steps, self.use_torus, config.max_failures,
+                            self.anytime], dtype=np.int64)
+        n = config.batch_size
+        self.pending = (np.zeros(n, np.int64), np.zeros(n), np.zeros(n), np.zeros((n, 3)), np.zeros((n, 4)),
+                        np.zeros(n, np.int64), np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool),
+                        np.zeros((n, 2)))
+        self.branches, self.bsamples = np.zeros(n, np.int64), np.zeros((n, 3))
+        self.state = np.zeros(kn.S_LEN, np.int64)
+        self.best = np.array([math.inf])
+        pack = self.compiled[1]
+        self.grid_args = (pack.flat, pack.floats, pack.ints, pack.affine, pack.forward)
+
+    def _iterate_compiled(self) -> None:
+        """:meth:`iterate` on the kernels: the same random draws in the same order."""
+        config, tree, rng, kernels = self.config, self.tree, self.rng, self.compiled[0]
+        self.counts["iterations"] += 1
+        samples, n_goal = self._samples(config.batch_size)
+        groups = [(0, n_goal, config.goal_neighbours), (n_goal, samples.shape[0], config.neighbours)]
+        chosen = []
+        for a, b, k in groups:
+            if b <= a:
+                continue
+            near = np.ascontiguousarray(tree.candidates(samples[a:b], k), dtype=np.int64)
+            use_bounds = self.anytime and math.isfinite(self.best_cost)
+            bounds = rng.uniform(0.0, self.best_cost, size=b - a) if use_bounds else np.zeros(b - a)
+            out = (np.empty(b - a, np.int64), np.empty(b - a, np.int64), np.empty(b - a))
+            count = kernels.arc_choose(tree.positions, tree.quaternions, tree.open, tree.depths, tree.costs, near,
+                                       samples[a:b], config.kappa, self.max_steps, bounds, use_bounds, *out)
+            chosen.append((out[0][:count] + a, out[1][:count], out[2][:count]))
+        rows, parents, needed = (np.concatenate(arrays) for arrays in zip(*chosen))
+        if rows.size == 0:
+            return
+        samples = samples[rows]
+        count, per = parents.shape[0], config.controls_per_sample
+        rolls = rng.uniform(-math.pi, math.pi, size=(count, per))
+        duty = rng.random((count, per)) if config.needle == "variable" else np.ones((count, per))
+        pending = self.pending
+        kernels.choose_controls(tree.positions, tree.quaternions, tree.depths, parents, samples, needed, rolls, duty,
+                                self.fp, self.ip, *self.grid_args, *pending[:5])
+        self.counts["propagations"] += count * per
+        pending[5][:count] = np.arange(count)
+        self.bsamples[:count] = samples
+        state = self.state
+        state[kn.S_PHASE], state[kn.S_GIVEN], state[kn.S_PENDING] = 0, 1, count
+        state[kn.S_STEPS_LEFT], state[kn.S_BRANCHES] = config.extend_steps - 1, count
+        self._run_kernel()
+        new, samples = self.branches[: state[kn.S_BRANCHES]].copy(), self.bsamples[: state[kn.S_BRANCHES]].copy()
+        if not self.anytime:
+            toward_goal = np.linalg.norm(samples - self.target, axis=1) <= config.target_radius
+            if np.any(toward_goal):
+                self._extend_compiled(new[toward_goal], samples[toward_goal], self.max_steps)
+        elif new.size:
+            self._extend_compiled(new, np.broadcast_to(self.target, new.shape[:1] + (3,)), self.max_steps)
+
+    def _extend_compiled(self, new: np.ndarray, samples: np.ndarray, steps: int) -> None:
+        """:meth:`_extend` on the kernel."""
+        state = self.state
+        self.branches[: new.size], self.bsamples[: new.size] = new, samples
+        state[kn.S_PHASE], state[kn.S_GIVEN], state[kn.S_PENDING] = 0, 0, 0
+        state[kn.S_STEPS_LEFT], state[kn.S_BRANCHES] = steps, new.size
+        self._run_kernel()
+
+    def _run_kernel(self) -> None:
+        """Run the grow/extend kernel to the end: exact FCL checks of the steps the grid
+        cannot clear, and the history of every improvement, between its calls."""
+        config, tree, state, kernels = self.config, self.tree, self.state, self.compiled[0]
+        pending = self.pending
+        state[kn.S_SIZE] = tree.size
+        self.best[0] = self.best_cost
+        while True:
+            tree._grow(tree.size + max(int(state[kn.S_BRANCHES]), int(state[kn.S_PENDING]))
+                       * (int(state[kn.S_STEPS_LEFT]) + 2))
+            code = kernels.grow_extend(tree.positions, tree.quaternions, tree.parents, tree.rolls, tree.kappas,
+                                       tree.depths, tree.costs, tree.clearances, tree.open, tree.failures,
+                                       *self.grid_args, self.fp, self.ip, self.best, state, self.branches,
+                                       self.bsamples, *pending)
+            tree.size = int(state[kn.S_SIZE])
+            if code == kn.NEED_EXACT:
+                parents, rolls, kappas, free, need = pending[0], pending[1], pending[2], pending[7], pending[8]
+                for j in np.nonzero(need[: state[kn.S_PENDING]])[0]:
+                    parent = int(parents[j])
+                    pose = Pose.unchecked(tree.positions[parent].copy(), tree.quaternions[parent].copy())
+                    free[j] = not step_collides_exempt(self.scene, pose, float(rolls[j]), config.step_length,
+                                                       float(kappas[j]), config.needle_radius, self.start.position,
+                                                       config.entry_exemption)
+            elif code == kn.IMPROVED:
+                best = int(state[kn.S_IMPROVED_NODE])
+                self.best_cost, self.best_node = float(self.best[0]), best
+                self.history.append([time.perf_counter() - self.began, self.best_cost,
+                                     float(tree.depths[best] * config.step_length), float(tree.clearances[best])])
+            else:
+                break
+        for key, index in (("propagations", kn.S_PROPAGATIONS), ("grid_cleared", kn.S_GRID_CLEARED),
+                           ("exact_checks", kn.S_EXACT)):
+            self.counts[key] += int(state[index])
+            state[index] = 0
 
     def _extend(self, new: np.ndarray, samples: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
         """Grow each node of ``new`` up to ``steps`` aimed steps toward its sample; returns
