@@ -26,6 +26,7 @@ from needlesim.scene import Scene
 from needlesim.task import PAPER_TASK
 
 __all__ = ["StepCollision", "advance", "check_step", "check_step_exempt", "step_collides", "step_collides_exempt",
+           "children_collide",
            "NO_COLLISION"]
 
 _BISECTION_TOLERANCE = 1e-4
@@ -143,6 +144,23 @@ def step_collides(
     padding = _padding(needle_radius, length, kappa)
     probe = CapsuleProbe.for_scene(scene, padding, float(np.linalg.norm(end - pose.position)))
     return _segment_touches(scene, pose.position, end, padding, scene.obstacles, probe) is not None
+
+
+def children_collide(scene: Scene, pose: Pose, ends: np.ndarray, length: float, kappas: np.ndarray,
+                     needle_radius: float) -> np.ndarray:
+    """(M,) bool: :func:`step_collides` of M steps from one ``pose`` whose end positions
+    ``ends`` (M, 3) mm the caller has computed (a search expanding a node), each of
+    ``length`` mm at curvature ``kappas[i]``: the start's obstacle test once, then each
+    step's swept capsule (no input checks: the caller holds validated state)."""
+    if _start_inside(scene, pose) is not None:
+        return np.ones(ends.shape[0], dtype=bool)
+    start = pose.position
+    hits = np.zeros(ends.shape[0], dtype=bool)
+    for i, end in enumerate(ends):
+        padding = _padding(needle_radius, length, float(kappas[i]))
+        probe = CapsuleProbe.for_scene(scene, padding, float(np.linalg.norm(end - start)))
+        hits[i] = _segment_touches(scene, start, end, padding, scene.obstacles, probe) is not None
+    return hits
 
 
 def _start_inside(scene: Scene, pose: Pose) -> str | None:

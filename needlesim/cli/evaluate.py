@@ -105,11 +105,11 @@ def parse_option(text: str) -> tuple[str, str, Any]:
 
 def planner_specs(names: list[str], *, rrt_time_limit: float | None, seed: int, options: list[str]) -> list:
     """One :class:`PlannerSpec` per name with its options (OMPL planners get the time limit and
-    seed, fastrrt/aorrt the seed)."""
+    seed, fastrrt/aorrt/rcs the seed)."""
     # lazy: keeps `needlesim --help` fast (loads FCL, trimesh, scipy, pandas)
     from needlesim.evaluation.runner import PlannerSpec
     from needlesim.planners import OMPL_ALGORITHMS, PLANNER_NAMES
-    from needlesim.planners.base import SAMPLING_ALGORITHMS
+    from needlesim.planners.base import SEARCH_ALGORITHMS
 
     if len(set(names)) != len(names):
         raise ValueError(f"--planners lists a name twice: {' '.join(names)}")
@@ -129,8 +129,8 @@ def planner_specs(names: list[str], *, rrt_time_limit: float | None, seed: int, 
             kwargs.setdefault("seed", seed)
             if rrt_time_limit is not None:
                 kwargs.setdefault("time_limit", float(rrt_time_limit))
-        elif name in SAMPLING_ALGORITHMS:
-            kwargs.setdefault("seed", seed)  # fastrrt/aorrt keep their own time limit (1 s)
+        elif name in SEARCH_ALGORITHMS:
+            kwargs.setdefault("seed", seed)  # fastrrt/aorrt/rcs keep their own time limit (1 s)
         specs.append(PlannerSpec(name, tuple(sorted(kwargs.items()))))
     return specs
 

@@ -21,7 +21,7 @@ from needlesim.planners.base import (
     OMPL_ALGORITHMS,
     PLANNER_NAMES,
     POLICY_PLANNERS,
-    SAMPLING_ALGORITHMS,
+    SEARCH_ALGORITHMS,
     no_plan,
     resolve_start,
     resolve_target,
@@ -30,14 +30,15 @@ from needlesim.planners.base import (
 from needlesim.reachability import cached_solvability
 from needlesim.task import PAPER_TASK
 
-_SEARCH_ALGORITHMS = OMPL_ALGORITHMS + SAMPLING_ALGORITHMS
+_SEARCH_ALGORITHMS = OMPL_ALGORITHMS + SEARCH_ALGORITHMS
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``needlesim plan`` to the ``needlesim`` parser."""
     parser = subparsers.add_parser(
         "plan",
-        help="plan a needle insertion (RRT/EST/KPIECE on OMPL, batched fastrrt/aorrt, a trained policy, "
+        help="plan a needle insertion (RRT/EST/KPIECE on OMPL, fastrrt/aorrt, the resolution-complete rcs, "
+        "a trained policy, "
         "or a straight needle)",
         description="Plan from a start point to the target sphere of a prepared scene, validate the "
         "plan from scratch, print its metrics and write it as a plan file (needlesim.plan/1, with voxel "
@@ -155,8 +156,8 @@ def _planner_options(args: argparse.Namespace) -> dict[str, Any]:
     elif args.time_limit is not None:
         raise ValueError(f"--time-limit applies to {', '.join(_SEARCH_ALGORITHMS)} only, not {args.planner}")
     if args.needle is not None:
-        if args.planner not in SAMPLING_ALGORITHMS:
-            raise ValueError(f"--needle applies to {', '.join(SAMPLING_ALGORITHMS)} only, not {args.planner}")
+        if args.planner not in SEARCH_ALGORITHMS:
+            raise ValueError(f"--needle applies to {', '.join(SEARCH_ALGORITHMS)} only, not {args.planner}")
         options["needle"] = args.needle
     if args.entry_exemption is not None:
         # lazy: keeps `needlesim --help` fast
@@ -181,7 +182,7 @@ def _planner_options(args: argparse.Namespace) -> dict[str, Any]:
 def _add_needle_options(parser: argparse.ArgumentParser) -> None:
     """``--needle`` and ``--entry-exemption``, shared by ``plan`` and ``entry-map``."""
     parser.add_argument("--needle", choices=("constant", "variable"), default=None,
-                        help=f"needle model for {'/'.join(SAMPLING_ALGORITHMS)}: constant (the paper's fixed "
+                        help=f"needle model for {'/'.join(SEARCH_ALGORITHMS)}: constant (the paper's fixed "
                         "curvature) or variable (duty-cycled curvature u * kappa per step, u in [0, 1])")
     parser.add_argument("--entry-exemption", type=float, default=None, metavar="MM",
                         help="ignore obstacle contact within MM of the entry point (a burr hole; default 0 = "

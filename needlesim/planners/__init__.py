@@ -6,8 +6,9 @@ stable-baselines3 policies rolled out in the environment, :mod:`needlesim.planne
 ``"sac-sampled"``, ``"ppo-sampled"``, ``"ddpg-sampled"`` (the same policies, 32 rollouts per
 problem drawn from the policy, the clearest valid one kept),
 ``"straight"`` (the rigid-needle reference, :mod:`needlesim.planners.straight`), and
-``"fastrrt"``, ``"aorrt"`` (batched numpy RRT and anytime AO-RRT,
-:mod:`needlesim.planners.sampling`).
+``"fastrrt"``, ``"aorrt"`` (batched RRT and anytime AO-RRT on numba kernels,
+:mod:`needlesim.planners.sampling`), and ``"rcs"`` (resolution-complete search of the
+control lattice, :mod:`needlesim.planners.rcs`).
 Every plan is validated from scratch (:mod:`needlesim.validation`) before it is returned.
 OMPL, torch and stable-baselines3 are imported only when a planner that needs them is built.
 ``import needlesim.planners`` itself loads only :mod:`~needlesim.planners.base` (the CLI
@@ -42,6 +43,7 @@ __all__ = [
     "PolicyConfig",
     "PolicyPlanner",
     "OMPLConfig",
+    "RCSConfig",
     "SamplingConfig",
     "StraightConfig",
     "StraightPlanner",
@@ -55,6 +57,8 @@ _LAZY = {
     "PolicyConfig": "needlesim.planners.policy",
     "PolicyPlanner": "needlesim.planners.policy",
     "StraightConfig": "needlesim.planners.straight",
+    "RCSConfig": "needlesim.planners.rcs",
+    "RCSPlanner": "needlesim.planners.rcs",
     "SamplingConfig": "needlesim.planners.sampling",
     "SamplingPlanner": "needlesim.planners.sampling",
     "StraightPlanner": "needlesim.planners.straight",

@@ -87,7 +87,13 @@ POLICY_PLANNERS = POLICY_ALGORITHMS + SAMPLED_POLICY_PLANNERS
 SAMPLING_ALGORITHMS = ("fastrrt", "aorrt")
 """Batched numpy sampling planners (:mod:`needlesim.planners.sampling`)."""
 
-PLANNER_NAMES = OMPL_ALGORITHMS + POLICY_PLANNERS + ("straight",) + SAMPLING_ALGORITHMS
+RESOLUTION_ALGORITHMS = ("rcs",)
+"""Resolution-complete search over the control lattice (:mod:`needlesim.planners.rcs`)."""
+
+SEARCH_ALGORITHMS = SAMPLING_ALGORITHMS + RESOLUTION_ALGORITHMS
+"""The numeric search planners with a needle model (``needle``) and their own 1 s time limit."""
+
+PLANNER_NAMES = OMPL_ALGORITHMS + POLICY_PLANNERS + ("straight",) + SEARCH_ALGORITHMS
 """Every name :func:`needlesim.planners.make_planner` accepts."""
 
 

@@ -226,6 +226,11 @@ def grid_step(flat, gf, gi, aff, fwd, start, end, kappa, fp, out):
     return free
 
 
+def step_penalty(clearance, fp):
+    """Clearance penalty of one step (per mm of step): ``weight * ref / (ref + max(c, 0))``."""
+    return fp[F_CW] * fp[F_CREF] / (fp[F_CREF] + max(clearance, 0.0))
+
+
 # --------------------------------------------------------------------------- sampling planner
 def arc_choose(positions, quaternions, open_, depths, costs, near, samples, kappa, max_steps, bounds,
                use_bounds, out_rows, out_parents, out_curvature):
@@ -389,8 +394,7 @@ def grow_extend(positions, quaternions, parents, rolls, kappas, depths, costs, c
                 continue
             node = p_parent[j]
             clearance = min(p_values[j, 0], p_values[j, 1]) - fp[F_NEEDLE_R]
-            penalty = fp[F_CW] * max(0.0, 1.0 - clearance / fp[F_CREF])
-            cost = costs[node] + length * (1.0 + penalty)
+            cost = costs[node] + length * (1.0 + step_penalty(clearance, fp))
             tx, ty, tz = p_end[j, 0] - fp[F_TARGET], p_end[j, 1] - fp[F_TARGET + 1], p_end[j, 2] - fp[F_TARGET + 2]
             distance = math.sqrt(tx * tx + ty * ty + tz * tz)
             if anytime and best[0] < np.inf and not cost + max(distance - radius, 0.0) < best[0]:
@@ -428,20 +432,261 @@ def grow_extend(positions, quaternions, parents, rolls, kappas, depths, costs, c
             return IMPROVED
 
 
-_KERNELS = ("grid_value", "step_one", "heading_of", "to_local", "reachable_one", "grid_step",
-            "arc_choose", "choose_controls", "grow_extend")
+# --------------------------------------------------------------------------- rcs
+# Extra float parameters of the rcs kernel (after the sampling kernels' F_SIZE).
+F_CELL, F_HEADING_N, F_ROLL_PHASE, F_WEIGHT, F_ORIGIN, F_INSIDE = 21, 22, 23, 24, 25, 28
+F_RCS_SIZE = 29
+# Extra int parameters of the rcs kernel.
+I_ROLLS, I_DUTIES = 5, 6
+I_RCS_SIZE = 7
+# Int state of the rcs kernel.
+R_PHASE, R_SIZE, R_HEAP, R_HASHED, R_PENDING, R_EXPANDING, R_BEST_NODE, R_EXPANSIONS, R_BUDGET = range(9)
+R_EXACT, R_CLEARED, R_PROPAGATIONS, R_REOPENED, R_HITS = 9, 10, 11, 12, 13
+R_LEN = 14
+BUDGET = 3
+"""Return code of :func:`rcs_search`: ``state[R_EXPANSIONS]`` reached ``state[R_BUDGET]``; call again."""
+
+
+def cone_reachable(pos, quat, depth, fp):
+    """Whether the target sphere can lie within the chord cone of the insertion left.
+
+    A curve of length s and curvature <= kappa leaving along h has unit tangents t(u) within
+    angle kappa u of h, so its chord c satisfies c . h >= sin(kappa s) / kappa and |c| <= s:
+    the chord makes an angle at most acos(sin(kappa s) / (kappa s)) with h (kappa s <= pi/2).
+    The sphere (radius R, centre at distance d and angle theta from h) needs a chord within
+    theta - asin(R / d) of the centre's direction. (Exact for the continuous needle; every
+    lattice path is one of its paths.)"""
+    s = fp[F_MAX_INS] - depth * fp[F_L]
+    x = fp[F_KAPPA] * s
+    if x <= 0.0 or x > 0.5 * math.pi:
+        return x > 0.0
+    ox, oy, oz = fp[F_TARGET] - pos[0], fp[F_TARGET + 1] - pos[1], fp[F_TARGET + 2] - pos[2]
+    d = math.sqrt(ox * ox + oy * oy + oz * oz)
+    if d <= fp[F_RADIUS]:
+        return True
+    hx, hy, hz = heading_of(quat)
+    theta = math.acos(min(max((ox * hx + oy * hy + oz * hz) / d, -1.0), 1.0))
+    spread = math.acos(min(math.sin(x) / x, 1.0))
+    return theta - math.asin(fp[F_RADIUS] / d) <= spread + 1e-9
+
+
+def cell_key(pos, quat, fp):
+    """The state cell of a pose: position cells of ``fp[F_CELL]`` mm from ``fp[F_ORIGIN]`` and
+    the heading's cell on a cube map with ``fp[F_HEADING_N]`` cells per face edge, as one int64."""
+    c = fp[F_CELL]
+    ix = int(math.floor((pos[0] - fp[F_ORIGIN]) / c))
+    iy = int(math.floor((pos[1] - fp[F_ORIGIN + 1]) / c))
+    iz = int(math.floor((pos[2] - fp[F_ORIGIN + 2]) / c))
+    hx, hy, hz = heading_of(quat)
+    ax, ay, az = abs(hx), abs(hy), abs(hz)
+    if ax >= ay and ax >= az:
+        face, u, v = (0 if hx > 0 else 1), hy / ax, hz / ax
+    elif ay >= az:
+        face, u, v = (2 if hy > 0 else 3), hx / ay, hz / ay
+    else:
+        face, u, v = (4 if hz > 0 else 5), hx / az, hy / az
+    n = int(fp[F_HEADING_N])
+    iu = min(max(int((u + 1.0) * 0.5 * n), 0), n - 1)
+    iv = min(max(int((v + 1.0) * 0.5 * n), 0), n - 1)
+    return ((((ix * 4096 + iy) * 4096 + iz) * 8 + face) * 1024 + iu) * 1024 + iv
+
+
+def hash_slot(hkeys, key):
+    """Slot of ``key`` in the open-addressing table ``hkeys`` (-1 = empty; size a power of 2):
+    the slot holding it, or the empty slot where it goes."""
+    mask = hkeys.shape[0] - 1
+    x = key ^ (key >> 24) ^ (key >> 48)
+    i = ((((x & 0xFFFFFF) * 2654435761) >> 12) ^ (x >> 24)) & mask  # no int64 overflow
+    while hkeys[i] != -1 and hkeys[i] != key:
+        i = (i + 1) & mask
+    return i
+
+
+def heap_push(hf, hn, count, f, node):
+    """Push (f, node) on the binary min-heap ``hf``/``hn`` holding ``count`` items; returns the new count."""
+    i = count
+    while i > 0:
+        up = (i - 1) // 2
+        if hf[up] <= f:
+            break
+        hf[i], hn[i] = hf[up], hn[up]
+        i = up
+    hf[i], hn[i] = f, node
+    return count + 1
+
+
+def heap_pop(hf, hn, count):
+    """Remove the heap's smallest item (the caller reads ``hf[0]``, ``hn[0]`` first); returns the new count."""
+    count -= 1
+    f, node = hf[count], hn[count]
+    i = 0
+    while True:
+        child = 2 * i + 1
+        if child >= count:
+            break
+        if child + 1 < count and hf[child + 1] < hf[child]:
+            child += 1
+        if hf[child] >= f:
+            break
+        hf[i], hn[i] = hf[child], hn[child]
+        i = child
+    if count > 0:
+        hf[i], hn[i] = f, node
+    return count
+
+
+def rcs_search(positions, quaternions, parents, rolls, kappas, depths, costs, clearances, keys, checked,
+               hf, hn, hkeys, hvals, flat, gf, gi, aff, fwd, fp, ip, best, state, p_free):
+    """Resolution-complete best-first search over the control lattice (``rcs``), resumable.
+
+    Pops the open node of least ``cost + weight * max(0, distance to target - radius)`` and
+    expands it with every lattice control (``ip[I_ROLLS]`` rolls from ``fp[F_ROLL_PHASE]``,
+    x ``ip[I_DUTIES]`` duty cycles for the variable needle) plus the roll aimed at the target
+    centre. A child is kept when it stays in the box and can still reach the target (depth
+    turning torus, the chord cone of :func:`cone_reachable`), is cheaper than the best
+    solution's bound, and no cheaper checked
+    state holds its cell (:func:`cell_key`). Collision checking is lazy: a child the grid
+    proves free is checked at once; any other is checked exactly (by the caller) only when it
+    is popped, and enters its cell only if free (a grid value below ``fp[F_INSIDE]`` at a
+    chord point proves a hit without the exact check). A checked child inside the target
+    sphere is a solution (not expanded).
+
+    Returns DONE (the open list is empty: every lattice state was searched), NEED_EXACT (the
+    caller checks the step into node ``state[R_EXPANDING]`` exactly, writes ``p_free[0]``,
+    calls again), IMPROVED (a cheaper solution, ``state[R_BEST_NODE]``) or BUDGET."""
+    length, kappa_max, radius = fp[F_L], fp[F_KAPPA], fp[F_RADIUS]
+    variable, torus = ip[I_VARIABLE] != 0, ip[I_TORUS] != 0
+    n_rolls, n_duties = ip[I_ROLLS], ip[I_DUTIES]
+    tx, ty, tz = fp[F_TARGET], fp[F_TARGET + 1], fp[F_TARGET + 2]
+    out = np.empty(2)
+    while True:
+        node = -1
+        if state[R_PHASE] == 1:  # the exact verdict on a popped node
+            state[R_PHASE] = 0
+            candidate = state[R_EXPANDING]
+            if p_free[0]:
+                slot = hash_slot(hkeys, keys[candidate])
+                if hkeys[slot] == keys[candidate]:
+                    state[R_REOPENED] += 1
+                else:
+                    state[R_HASHED] += 1
+                hkeys[slot], hvals[slot] = keys[candidate], candidate
+                checked[candidate] = True
+                dx, dy, dz = positions[candidate, 0] - tx, positions[candidate, 1] - ty, positions[candidate, 2] - tz
+                if math.sqrt(dx * dx + dy * dy + dz * dz) <= radius:
+                    if costs[candidate] < best[0]:
+                        best[0] = costs[candidate]
+                        state[R_BEST_NODE] = candidate
+                        return IMPROVED
+                    continue
+                node = candidate
+        if node < 0:
+            if state[R_EXPANSIONS] >= state[R_BUDGET]:
+                return BUDGET
+            while state[R_HEAP] > 0:
+                candidate = hn[0]
+                state[R_HEAP] = heap_pop(hf, hn, state[R_HEAP])
+                dx, dy, dz = positions[candidate, 0] - tx, positions[candidate, 1] - ty, positions[candidate, 2] - tz
+                distance = math.sqrt(dx * dx + dy * dy + dz * dz)
+                if costs[candidate] + max(distance - radius, 0.0) >= best[0]:
+                    continue
+                slot = hash_slot(hkeys, keys[candidate])
+                if checked[candidate]:
+                    if hvals[slot] != candidate:
+                        continue  # a cheaper state of its cell came later
+                    node = candidate
+                    break
+                if hkeys[slot] == keys[candidate] and costs[hvals[slot]] <= costs[candidate]:
+                    continue  # its cell already holds a state as cheap
+                state[R_EXPANDING] = candidate
+                state[R_EXACT] += 1
+                state[R_PHASE] = 1
+                return NEED_EXACT
+            if node < 0:
+                return DONE
+        state[R_EXPANSIONS] += 1
+        # the controls: the aimed roll first, then the lattice
+        lx, ly, lz = to_local(quaternions[node], tx - positions[node, 0], ty - positions[node, 1],
+                              tz - positions[node, 2])
+        distance2 = lx * lx + ly * ly + lz * lz
+        aimed_duty = min(max(2.0 * math.hypot(lx, ly) / max(distance2, 1e-12) / kappa_max, 0.0), 1.0)
+        improved = False
+        total = 1 + (n_rolls * (n_duties - 1) + 1 if variable else n_rolls)
+        for c in range(total):
+            if c == 0:
+                roll = math.atan2(-lx, ly)
+                duty = aimed_duty if variable else 1.0
+            elif variable and c == total - 1:
+                roll, duty = 0.0, 0.0  # the straight step (any roll)
+            else:
+                i = c - 1
+                roll = -math.pi + 2.0 * math.pi * (i % n_rolls + fp[F_ROLL_PHASE]) / n_rolls
+                duty = (i // n_rolls + 1) / (n_duties - 1) if variable else 1.0
+            kappa = duty * kappa_max
+            size = state[R_SIZE]
+            state[R_PROPAGATIONS] += 1
+            step_one(positions[node], quaternions[node], roll, length, kappa, positions[size], quaternions[size])
+            if not reachable_one(positions[size], quaternions[size], depths[node] + 1, fp, torus):
+                continue
+            if not cone_reachable(positions[size], quaternions[size], depths[node] + 1, fp):
+                continue
+            free = grid_step(flat, gf, gi, aff, fwd, positions[node], positions[size], kappa, fp, out)
+            if not free and min(out[0], out[1]) < fp[F_INSIDE]:
+                state[R_HITS] += 1  # a chord point certainly inside an obstacle: a hit
+                continue
+            clearance = min(out[0], out[1]) - fp[F_NEEDLE_R]
+            cost = costs[node] + length * (1.0 + step_penalty(clearance, fp))
+            ex, ey, ez = positions[size, 0] - tx, positions[size, 1] - ty, positions[size, 2] - tz
+            distance = math.sqrt(ex * ex + ey * ey + ez * ez)
+            if cost + max(distance - radius, 0.0) >= best[0]:
+                continue
+            key = cell_key(positions[size], quaternions[size], fp)
+            slot = hash_slot(hkeys, key)
+            if hkeys[slot] == key and costs[hvals[slot]] <= cost:
+                continue
+            parents[size], rolls[size], kappas[size], depths[size] = node, roll, kappa, depths[node] + 1
+            costs[size], clearances[size], keys[size], checked[size] = cost, min(clearances[node], clearance), key, free
+            state[R_SIZE] = size + 1
+            if free:
+                state[R_CLEARED] += 1
+                if hkeys[slot] == key:
+                    state[R_REOPENED] += 1
+                else:
+                    state[R_HASHED] += 1
+                hkeys[slot], hvals[slot] = key, size
+                if distance <= radius:
+                    if cost < best[0]:
+                        best[0] = cost
+                        state[R_BEST_NODE] = size
+                        improved = True
+                    continue
+            h = max(distance - radius, 0.0)
+            state[R_HEAP] = heap_push(hf, hn, state[R_HEAP], cost + fp[F_WEIGHT] * h, size)
+        if improved:
+            return IMPROVED
+
+
+_KERNELS = ("grid_value", "step_one", "heading_of", "to_local", "reachable_one", "grid_step", "step_penalty",
+            "arc_choose", "choose_controls", "grow_extend", "cone_reachable", "cell_key", "hash_slot",
+            "heap_push", "heap_pop",
+            "rcs_search")
 
 
 @dataclass(frozen=True)
 class Kernels:
-    """The compiled kernels (numba dispatchers), by name."""
+    """The kernels by name: numba dispatchers (``compiled``) or the plain Python functions."""
 
     arc_choose: Callable[..., int]
     choose_controls: Callable[..., None]
     grow_extend: Callable[..., int]
-    grid_value: Callable[..., float]
-    step_one: Callable[..., None]
-    extra: dict[str, Callable[..., Any]]
+    rcs_search: Callable[..., int]
+    compiled: bool
+
+
+def python_kernels() -> Kernels:
+    """The kernels as plain Python (the same arithmetic, about 100x slower than compiled):
+    the fallback of planners that have no numpy path of their own (``rcs``)."""
+    return Kernels(arc_choose, choose_controls, grow_extend, rcs_search, False)
 
 
 def compile_module(namespace: dict[str, Any], names: tuple[str, ...]) -> dict[str, Any]:
@@ -480,7 +725,6 @@ def _warm(k: Kernels) -> None:
     tree = (np.zeros((cap, 3)), np.tile([0.0, 0.0, 0.0, 1.0], (cap, 1)), np.full(cap, -1), np.zeros(cap),
             np.zeros(cap), np.zeros(cap, np.int64), np.zeros(cap), np.full(cap, 9.0), np.ones(cap, bool),
             np.zeros(cap, np.int64))
-    k.grid_value(*grid, 0.5, 0.5, 0.5)
     rows, parents, curv = np.empty(1, np.int64), np.empty(1, np.int64), np.empty(1)
     samples = np.array([[0.0, 0.0, 20.0]])
     k.arc_choose(tree[0], tree[1], tree[8], tree[5], tree[6], np.zeros((1, 1), np.int64), samples, 0.01, 30,
@@ -494,6 +738,20 @@ def _warm(k: Kernels) -> None:
     extra = (np.zeros(b, np.int64), np.zeros(b, bool), np.zeros(b, bool), np.zeros(b, bool), np.zeros((b, 2)))
     k.grow_extend(*tree, *grid, fp, ip, np.array([np.inf]), state, np.zeros(b, np.int64), np.tile(samples, (b, 1)),
                   *pend, *extra)
+    rfp = np.zeros(F_RCS_SIZE)
+    rfp[:F_SIZE] = fp
+    rfp[[F_CELL, F_HEADING_N, F_WEIGHT, F_INSIDE]] = (4.0, 10.0, 1.0, -np.inf)
+    rfp[F_ORIGIN:F_ORIGIN + 3] = -100.0
+    rip = np.array([0, 30, 1, 0, 0, 2, 2], dtype=np.int64)
+    keys, hkeys, hvals = np.zeros(cap, np.int64), np.full(64, -1, np.int64), np.zeros(64, np.int64)
+    hf, hn = np.zeros(cap), np.zeros(cap, np.int64)
+    keys[0] = cell_key(tree[0][0], tree[1][0], rfp)
+    slot = hash_slot(hkeys, keys[0])
+    hkeys[slot], hvals[slot] = keys[0], 0
+    rstate = np.zeros(R_LEN, np.int64)
+    rstate[R_SIZE], rstate[R_HEAP], rstate[R_BUDGET] = 1, 1, 1
+    k.rcs_search(*tree[:8], keys, np.ones(cap, bool), hf, hn, hkeys, hvals, *grid, rfp, rip, np.array([np.inf]),
+                 rstate, np.zeros(1, bool))
 
 
 @functools.lru_cache(maxsize=None)
@@ -506,7 +764,7 @@ def load_kernels() -> Kernels | None:
     try:
         compiled = compile_module(globals(), _KERNELS)
         kernels = Kernels(compiled["arc_choose"], compiled["choose_controls"], compiled["grow_extend"],
-                          compiled["grid_value"], compiled["step_one"], compiled)
+                          compiled["rcs_search"], True)
         _warm(kernels)
         return kernels
     except Exception as error:  # noqa: BLE001 -- any build failure means "use numpy"

@@ -17,11 +17,13 @@ from needlesim.planners.base import (
     PLANNER_NAMES,
     POLICY_ALGORITHMS,
     SAMPLED_POLICY_PLANNERS,
+    RESOLUTION_ALGORITHMS,
     SAMPLING_ALGORITHMS,
     Planner,
 )
 from needlesim.planners.policy import PolicyConfig, PolicyPlanner
 from needlesim.planners.ompl import OMPLPlanner, OMPLConfig
+from needlesim.planners.rcs import RCSConfig, RCSPlanner
 from needlesim.planners.sampling import SamplingConfig, SamplingPlanner
 from needlesim.planners.straight import StraightConfig, StraightPlanner
 
@@ -38,7 +40,8 @@ def make_planner(name: str, **kwargs: Any) -> Planner:
     ``samples=`` :data:`~needlesim.planners.base.DEFAULT_POLICY_SAMPLES` and ``temperature=``
     :data:`~needlesim.planners.base.DEFAULT_POLICY_TEMPERATURE` by default);
     :class:`StraightConfig` for ``"straight"``; :class:`SamplingConfig` for ``"fastrrt"``
-    and ``"aorrt"`` (e.g. ``needle="variable"``). A ready config may be passed as
+    and ``"aorrt"`` (e.g. ``needle="variable"``); :class:`RCSConfig` for ``"rcs"`` (e.g.
+    ``max_resolution=2``). A ready config may be passed as
     ``config=`` instead.
 
     Raises:
@@ -57,6 +60,8 @@ def make_planner(name: str, **kwargs: Any) -> Planner:
         return PolicyPlanner(algo, _config(PolicyConfig, key, kwargs), name=key)
     if key in SAMPLING_ALGORITHMS:
         return SamplingPlanner(key, _config(SamplingConfig, key, kwargs))
+    if key in RESOLUTION_ALGORITHMS:
+        return RCSPlanner(_config(RCSConfig, key, kwargs))
     if key == "straight":
         return StraightPlanner(_config(StraightConfig, key, kwargs))
     raise ValueError(f"unknown planner {name!r}; choose one of {', '.join(PLANNER_NAMES)}")

@@ -38,8 +38,10 @@ sample also draws a cost bound ``c ~ U(0, c*)`` and its nearest node is chosen a
 candidates whose cost is at most ``c``; nodes (and new steps) whose cost plus the straight
 distance to the target sphere is at least ``c*`` are pruned. The cost of a path is its
 length plus a clearance penalty: every step costs ``step_length * (1 + clearance_weight *
-max(0, 1 - clearance / clearance_reference))``, clearance the grid estimate from the shaft
-surface. The best cost never increases (a solution replaces the best only when it is
+clearance_reference / (clearance_reference + max(clearance, 0)))``, clearance the grid
+estimate from the shaft surface: the penalty falls continuously with clearance (2 L at
+contact, 1.5 L at 5 mm, 1.2 L at 20 mm), so the cost is not quantised to whole steps and a
+clearer path of the same length is always cheaper. The best cost never increases (a solution replaces the best only when it is
 cheaper); ``plan.info["history"]`` lists every improvement.
 
 ``plan.info``: ``first_solution_time``, ``best_solution_time`` (s, from the start of the
@@ -117,7 +119,8 @@ class SamplingConfig:
             of reach) this many times is no longer expanded (0: never closed); this keeps a
             frontier stuck at an obstacle from absorbing every sample near it.
         clearance_weight: weight of the clearance penalty in aorrt's cost (0: length only).
-        clearance_reference: clearance (mm) above which a step is not penalised.
+        clearance_reference: clearance (mm) at which a step's penalty is half its value at
+            contact (``weight * ref / (ref + clearance)`` per mm of step).
         path_bias: aorrt only, once a solution exists: fraction of the non-goal samples drawn
             around the best path's nodes (Gaussian, one step length wide), the rest uniform.
         max_nodes: the search stops when the tree holds this many nodes.
@@ -308,6 +311,26 @@ def arc_distance(positions: np.ndarray, headings: np.ndarray, points: np.ndarray
     return length, curvature
 
 
+def search_problem(scene: "Scene", start: Any, target: Any, config: Any) -> tuple[Pose, np.ndarray, str | None]:
+    """(start pose, target centre, why there is nothing to search or None) for a search
+    planner's ``config`` (``target_radius``, ``max_insertion``, ``kappa``, ``needle_radius``,
+    ``entry_exemption``): the start's and target's checks of every planner, plus the entry
+    clearance rule."""
+    pose = resolve_start(start)
+    centre = resolve_target(scene, target)
+    problem = start_problem(scene, pose)
+    if problem is not None and config.entry_exemption > 0 and scene.inside_volume(pose.position)[0]:
+        problem = None  # the start lies in an obstacle voxel, but the entry is exempt
+    problem = problem or target_problem(scene, pose, centre, config.target_radius, config.max_insertion,
+                                        config.kappa)
+    if problem is None:
+        try:
+            check_entry_clearance(scene, pose.position, config.needle_radius, config.entry_exemption)
+        except ValueError as error:
+            problem = str(error)
+    return pose, centre, problem
+
+
 def kernel_context(scene: "Scene", grid: Any) -> "tuple[kn.Kernels, kn.GridPack] | None":
     """The compiled kernels and the scene's packed grids (cached on the scene), or None when
     the kernels are unavailable (numpy path; :func:`needlesim.planners.kernels.load_kernels`
@@ -354,19 +377,8 @@ class SamplingPlanner:
     def _plan_one(self, scene: "Scene", start: Any, target: Any, rng: np.random.Generator) -> Plan:
         began = time.perf_counter()
         config = self.config
-        pose = resolve_start(start)
-        centre = resolve_target(scene, target)
+        pose, centre, problem = search_problem(scene, start, target, config)
         common = {"step_length": config.step_length, "kappa": config.kappa}
-        problem = start_problem(scene, pose)
-        if problem is not None and config.entry_exemption > 0 and scene.inside_volume(pose.position)[0]:
-            problem = None  # the start lies in an obstacle voxel, but the entry is exempt
-        problem = problem or target_problem(scene, pose, centre, config.target_radius, config.max_insertion,
-                                            config.kappa)
-        if problem is None:
-            try:
-                check_entry_clearance(scene, pose.position, config.needle_radius, config.entry_exemption)
-            except ValueError as error:
-                problem = str(error)
         if problem is not None:
             return no_plan(self.name, pose, centre, config.target_radius, problem,
                            computation_time=time.perf_counter() - began, info={"needle": config.needle}, **common)
@@ -755,7 +767,8 @@ class _Search:
             return rows, rows
         parents, ends, quaternions, kappas, rolls, depths = (
             a[rows] for a in (parents, ends, quaternions, kappas, rolls, depths))
-        penalty = config.clearance_weight * np.maximum(0.0, 1.0 - clearance / config.clearance_reference)
+        penalty = config.clearance_weight * config.clearance_reference / (
+            config.clearance_reference + np.maximum(clearance, 0.0))
         costs = tree.costs[parents] + config.step_length * (1.0 + penalty)
         distance = np.linalg.norm(ends - self.target, axis=1)
         if self.anytime and math.isfinite(self.best_cost):
