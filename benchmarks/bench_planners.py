@@ -410,6 +410,240 @@ def plot_anytime(plans: list[Any], limit: float, path: Path) -> None:
     atomic_write_bytes(path, buffer.getvalue())
 
 
+# ---------------------------------------------------------------------------- section 5
+CPP_RCS_STAR = "C++ RCS* (UNC steerable-needle-planner, measured elsewhere): 0.6-0.7 ms median first solution, 44/50 open problems"
+
+
+def open_problems(folder: Path) -> list[dict[str, Any]]:
+    """The open fixed-start problems of an evaluation folder (``starts.csv`` rows whose
+    ``oracle.csv`` verdict is not ``unreachable``), with the planners that solved each in
+    its ``plans.csv`` (``solved_by``; ``straight`` re-aims the needle, a different problem)."""
+    import pandas as pd
+
+    starts = pd.read_csv(folder / "starts.csv")
+    oracle = pd.read_csv(folder / "oracle.csv")
+    plans = pd.read_csv(folder / "plans.csv")
+    merged = starts.merge(oracle, on=["scene_id", "start_index"])
+    merged = merged[merged["oracle_status"] != "unreachable"]
+    solved = plans[plans["success"].astype(bool)].groupby(["scene_id", "start_index"])["planner"].apply(sorted)
+    rows = []
+    for r in merged.itertuples():
+        rows.append({"scene_id": r.scene_id, "start_index": int(r.start_index), "scene_path": r.scene_path,
+                     "start": np.array([r.x, r.y, r.z]),
+                     "solved_by": list(solved.get((r.scene_id, r.start_index), []))})
+    return rows
+
+
+def _first(plan: Any) -> float:
+    """Time (s) to a plan's first solution (inf when it found none)."""
+    history = plan.info.get("history") or []
+    if plan.reached_target and history:
+        return float(history[0][0])
+    return float(plan.computation_time) if plan.reached_target else math.inf
+
+
+def bench_open_problems(problems: list[dict[str, Any]], rrt_limit: float, anytime_limit: float,
+                        seed: int) -> list[dict[str, Any]]:
+    """fastrrt, aorrt, rcs and OMPL rrt on each problem, one after the other (same run)."""
+    from needlesim.env.clearance import GridClearance
+    from needlesim.kinematics import INSERTION_QUATERNION
+    from needlesim.planners.base import prepare_scene
+    from needlesim.planners.kernels import load_kernels
+
+    load_kernels()  # compiled or loaded from numba's cache once, before any clock
+    planners = {
+        # every problem here is open: the oracle (a few 0.1 s per problem) would only add its time
+        "rrt": make_planner("rrt", time_limit=rrt_limit, seed=seed, oracle=False),
+        "fastrrt": make_planner("fastrrt", seed=seed),
+        "aorrt": make_planner("aorrt", time_limit=anytime_limit, seed=seed),
+        "rcs": make_planner("rcs", time_limit=anytime_limit, seed=seed),
+    }
+    rows, scene, scene_path = [], None, None
+    for index, problem in enumerate(problems):
+        if problem["scene_path"] != scene_path:
+            scene_path = problem["scene_path"]
+            scene = Scene.load(scene_path)
+        pose = Pose(problem["start"], INSERTION_QUATERNION)
+        prepare_scene(scene, pose)
+        GridClearance(scene)  # per-scene set-up, untimed for every planner
+        row: dict[str, Any] = {k: problem[k] for k in ("scene_id", "start_index")}
+        row["solved_by"] = " ".join(problem["solved_by"])
+        for name, planner in planners.items():
+            plan = planner.plan(scene, pose)
+            history = plan.info.get("history") or []
+            row[f"{name}_status"] = plan.status
+            row[f"{name}_ok"] = bool(plan.reached_target)
+            row[f"{name}_first_s"] = _first(plan)
+            row[f"{name}_s"] = float(plan.computation_time)
+            if name in ("aorrt", "rcs"):
+                row[f"{name}_cost_first"] = history[0][1] if history else math.nan
+                row[f"{name}_cost_1s"] = _cost_at(history, 1.0) if history else math.nan
+                row[f"{name}_len_first"] = history[0][2] if history else math.nan
+                row[f"{name}_len_1s"] = _length_at(history, 1.0) if history else math.nan
+                row[f"{name}_history"] = history
+            if name == "rcs":
+                row["rcs_reason"] = plan.info.get("reason", "") if not plan.reached_target else ""
+                row["rcs_levels"] = " ".join(f"{lv['resolution']}:{lv['outcome']}" for lv in plan.info.get("levels", []))
+        rows.append(row)
+        print(f"    {index + 1:>2}/{len(problems)} {row['scene_id']} #{row['start_index']}: "
+              + " | ".join(f"{n} {row[f'{n}_status']} {row[f'{n}_first_s'] * 1e3:.2f} ms" for n in planners), flush=True)
+    return rows
+
+
+def summarise_open_problems(rows: list[dict[str, Any]], anytime_limit: float) -> list[str]:
+    """The section's lines: speed ratios, rcs's answers, anytime shares."""
+    def median(values: list[float]) -> float:
+        return float(np.median(values)) if values else math.nan
+
+    n = len(rows)
+    first = {name: [r[f"{name}_first_s"] for r in rows] for name in ("rrt", "fastrrt", "aorrt", "rcs")}
+    solved = {name: sum(r[f"{name}_ok"] for r in rows) for name in first}
+    med = {name: median(values) for name, values in first.items()}
+    both = [r for r in rows if r["rrt_ok"] and r["fastrrt_ok"]]
+    per_problem = [r["rrt_first_s"] / r["fastrrt_first_s"] for r in both]
+    quarter = sorted(both, key=lambda r: r["rrt_first_s"])[: max(1, len(both) // 4)]
+    easy_3ms = [r for r in both if r["rrt_first_s"] <= 0.003]
+    rcs_both = [r for r in rows if r["rrt_ok"] and r["rcs_ok"]]
+    claims = [r for r in rows if r["rcs_status"] == "no_plan"]
+    fast_timeouts = [r for r in rows if not r["fastrrt_ok"]]
+    claim_names = [f"{r['scene_id']} #{r['start_index']}" for r in claims]
+    conflicts = [r for r in claims if r["solved_by"].replace("straight", "").strip() or r["rrt_ok"] or r["fastrrt_ok"]
+                 or r["aorrt_ok"]]
+    lines = [
+        f"problems: {n} open fixed-start problems (oracle not 'unreachable'), each planned by every planner "
+        "one after the other; per-scene set-up (FCL BVHs, clearance grids, numba kernels from the cache) untimed",
+        f"solved: rrt {solved['rrt']}/{n}, fastrrt {solved['fastrrt']}/{n}, aorrt {solved['aorrt']}/{n}, "
+        f"rcs {solved['rcs']}/{n}; {CPP_RCS_STAR}",
+        f"median time to first solution (unsolved counted as never): fastrrt {med['fastrrt'] * 1e3:.2f} ms, aorrt "
+        f"{med['aorrt'] * 1e3:.2f} ms, rcs {med['rcs'] * 1e3:.2f} ms, rrt {med['rrt'] * 1e3:.1f} ms "
+        f"(targets: fastrrt <= 1.5 ms, rcs <= 2 ms)",
+        f"ratio rrt / fastrrt of the medians: {med['rrt'] / med['fastrrt']:.0f}x; median per-problem ratio on the "
+        f"{len(both)} both solve: {median(per_problem):.0f}x (target >= 100x); rrt / rcs of the medians: "
+        f"{med['rrt'] / med['rcs']:.0f}x",
+        f"no fixed floor: on the quarter of problems rrt solves fastest ({len(quarter)}, rrt median "
+        f"{median([r['rrt_first_s'] for r in quarter]) * 1e3:.2f} ms) fastrrt was not slower on "
+        f"{sum(r['fastrrt_first_s'] <= r['rrt_first_s'] for r in quarter)}/{len(quarter)} (fastrrt median "
+        f"{median([r['fastrrt_first_s'] for r in quarter]) * 1e3:.2f} ms); problems where rrt took <= 3 ms: "
+        f"{len(easy_3ms)}, fastrrt not slower on {sum(r['fastrrt_first_s'] <= r['rrt_first_s'] for r in easy_3ms)}",
+        f"rcs answers: {solved['rcs']} plans, {len(claims)} 'no plan at resolution r' "
+        f"({', '.join(claim_names) or 'none'}), "
+        f"{sum(r['rcs_status'] == 'timeout' for r in rows)} time-outs; on the {len(fast_timeouts)} problems fastrrt "
+        f"timed out on: rcs {', '.join(r['rcs_status'] for r in fast_timeouts) or '-'}; claims on a problem "
+        f"some planner solved (this run or the folder's plans.csv, straight excepted): {len(conflicts)}",
+        f"anytime ({anytime_limit:g} s runs, best cost after 1 s below the first solution's): aorrt "
+        f"{sum(r['aorrt_cost_1s'] < r['aorrt_cost_first'] - 1e-9 for r in rows if r['aorrt_ok'])}/{solved['aorrt']}, "
+        f"rcs {sum(r['rcs_cost_1s'] < r['rcs_cost_first'] - 1e-9 for r in rows if r['rcs_ok'])}/{solved['rcs']}; "
+        f"shorter path after 1 s: aorrt "
+        f"{sum(r['aorrt_len_1s'] < r['aorrt_len_first'] for r in rows if r['aorrt_ok'])}, rcs "
+        f"{sum(r['rcs_len_1s'] < r['rcs_len_first'] for r in rows if r['rcs_ok'])}",
+        f"rcs beside rrt on the {len(rcs_both)} both solve: median per-problem ratio "
+        f"{median([r['rrt_first_s'] / r['rcs_first_s'] for r in rcs_both]):.0f}x",
+    ]
+    return lines
+
+
+def plot_anytime_planners(rows: list[dict[str, Any]], limit: float, path: Path) -> None:
+    """Median over problems of best cost / first cost against time, aorrt and rcs."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from needlesim.atomic import atomic_write_bytes
+
+    grid = np.logspace(-4, math.log10(limit), 300)
+    figure, axis = plt.subplots(figsize=(6, 4))
+    for name, colour in (("aorrt", "C0"), ("rcs", "C1")):
+        curves = []
+        for r in rows:
+            history = r.get(f"{name}_history") or []
+            if history:
+                curves.append([_cost_at(history, t) / history[0][1] for t in grid])
+        if not curves:
+            continue
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            values = np.array(curves)
+            axis.step(grid, np.nanmedian(values, axis=0), where="post", color=colour, linewidth=2,
+                      label=f"{name}: median of {len(curves)}")
+            axis.step(grid, np.nanpercentile(values, 25, axis=0), where="post", color=colour, linewidth=0.8,
+                      linestyle="--", label=f"{name}: 25th percentile")
+    axis.set_xscale("log")
+    axis.axvline(1.0, color="C3", linestyle=":")
+    axis.set_xlabel("time since the search started (s)")
+    axis.set_ylabel("best cost / first solution's cost")
+    axis.set_title("anytime improvement on the open problems")
+    axis.legend(loc="lower left", fontsize=8)
+    figure.tight_layout()
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=110)
+    plt.close(figure)
+    atomic_write_bytes(path, buffer.getvalue())
+
+
+def _report(lines: list[str], load_before: float, args: argparse.Namespace, argv: list[str] | None,
+            plot: Callable[[Path], None]) -> str | None:
+    """Append the machine's load to ``lines``, print them, draw the curve (``--curve``) and
+    return the command line for the Markdown file (None without ``--markdown``)."""
+    lines.append(f"machine load (1-min load average, 2 cores): {load_before:.1f} at the start, "
+                 f"{os.getloadavg()[0]:.1f} at the end; absolute times follow the load, compare within a run")
+    print()
+    for line in lines:
+        print("  " + line)
+    if args.curve is not None:
+        plot(args.curve)
+        print(f"  wrote {args.curve}")
+    if args.markdown is None:
+        return None
+    return "python benchmarks/bench_planners.py " + " ".join(sys.argv[1:] if argv is None else argv)
+
+
+def _section_open_problems(args: argparse.Namespace, argv: list[str] | None) -> int:
+    import pandas as pd
+
+    from needlesim.plan import atomic_write_text
+
+    problems = open_problems(args.open_problems)
+    if args.limit_problems:
+        problems = problems[: args.limit_problems]
+    print(f"5. fastrrt, aorrt, rcs and OMPL rrt on the {len(problems)} open problems of {args.open_problems} "
+          f"(rrt limit {args.time_limit:g} s, aorrt/rcs {args.anytime_limit:g} s, fastrrt 1 s)")
+    load_before = os.getloadavg()[0]
+    began = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    rows = bench_open_problems(problems, args.time_limit, args.anytime_limit, args.seed)
+    lines = summarise_open_problems(rows, args.anytime_limit)
+    command = _report(lines, load_before, args, argv, lambda path: plot_anytime_planners(rows, args.anytime_limit, path))
+    if command is not None:
+        columns = ["scene_id", "start_index", "solved_by", "rrt_status", "rrt_first_s", "fastrrt_status",
+                   "fastrrt_first_s", "aorrt_status", "aorrt_first_s", "aorrt_cost_first", "aorrt_cost_1s",
+                   "rcs_status", "rcs_first_s", "rcs_cost_first", "rcs_cost_1s", "rcs_levels", "rcs_reason"]
+        frame = pd.DataFrame([{c: r.get(c) for c in columns} for r in rows])
+        csv_path = args.markdown.with_name(args.markdown.stem + "_open.csv")
+        atomic_write_text(csv_path, frame.to_csv(index=False))
+        table = ["| problem | rrt ms | fastrrt ms | aorrt ms | rcs ms | aorrt cost first -> 1 s | "
+                 "rcs cost first -> 1 s | rcs levels |", "|---|---:|---:|---:|---:|---:|---:|---|"]
+        for r in rows:
+            def ms(name: str) -> str:
+                value = r[f"{name}_first_s"]
+                return f"{value * 1e3:.2f}" if math.isfinite(value) else r[f"{name}_status"]
+            table.append(f"| {r['scene_id']} #{r['start_index']} | {ms('rrt')} | {ms('fastrrt')} | {ms('aorrt')} | "
+                         f"{ms('rcs')} | {r['aorrt_cost_first']:.2f} -> {r['aorrt_cost_1s']:.2f} | "
+                         f"{r['rcs_cost_first']:.2f} -> {r['rcs_cost_1s']:.2f} | {r['rcs_levels']} |")
+        text = "\n".join([
+            "# fastrrt, aorrt, rcs and OMPL RRT on the open problems (benchmarks/bench_planners.py, section 5)", "",
+            f"Command: `{command}` (started {began}; per-problem figures in `{csv_path.name}`)", "",
+            *[f"- {line}" for line in lines], "",
+            "Times are each planner's time to its first solution (`computation_time` for rrt and fastrrt, "
+            "`history[0]` for the anytime aorrt and rcs).", "",
+            *table, "",
+        ])
+        atomic_write_text(args.markdown, text)
+        print(f"  wrote {args.markdown} and {csv_path}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--scene", type=Path, help="scene .npz (default: a cohort test scene)")
@@ -432,6 +666,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=3, help="fastrrt seeds per problem in section 4")
     parser.add_argument("--markdown", type=Path, help="write section 4's lines and table here (Markdown)")
     parser.add_argument("--curve", type=Path, help="write section 4's anytime curve here (PNG)")
+    parser.add_argument("--open-problems", type=Path, metavar="DIR",
+                        help="run section 5 only: fastrrt, aorrt, rcs and OMPL rrt on the open problems of an "
+                        "evaluation folder (e.g. results/full)")
+    parser.add_argument("--limit-problems", type=int, default=0, help="section 5: first N problems only")
     parser.add_argument("--no-stand-in", action="store_true",
                         help="skip policies without models/<algo>/model.zip instead of timing an "
                         "untrained stand-in (reported as <algo>*)")
@@ -443,6 +681,8 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--model must be sac=PATH, ppo=PATH or ddpg=PATH, got {item!r}")
         models[algo] = Path(path)
 
+    if args.open_problems is not None:
+        return _section_open_problems(args, argv)
     print("choosing the scene and reachable start points ...")
     scene, scene_name, starts, drawn = _choose_scene(args)
     if not starts:
@@ -500,16 +740,8 @@ def _section_sampling(args: argparse.Namespace, scene: Scene, scene_name: str, s
     load_before = os.getloadavg()[0]
     lines, figures, anytime = bench_sampling(scene, starts, args.time_limit, args.seed, args.anytime_limit,
                                              args.repeats)
-    lines.append(f"machine load (1-min load average, 2 cores): {load_before:.1f} at the start, "
-                 f"{os.getloadavg()[0]:.1f} at the end")
-    print()
-    for line in lines:
-        print("  " + line)
-    if args.curve is not None:
-        plot_anytime(anytime, args.anytime_limit, args.curve)
-        print(f"  wrote {args.curve}")
-    if args.markdown is not None:
-        command = "python benchmarks/bench_planners.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    command = _report(lines, load_before, args, argv, lambda path: plot_anytime(anytime, args.anytime_limit, path))
+    if command is not None:
         table = ["| problem | rrt | rrt s | fastrrt | fastrrt s | variable | bound mm | aorrt first mm | 1 s mm | "
                  "end mm | cost first | cost 1 s | cost end | variable aorrt 1 s mm |",
                  "|---:|---|---:|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|"]

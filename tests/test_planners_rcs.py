@@ -124,3 +124,34 @@ def test_target_outside_every_cell_of_the_volume_is_refused(open_scene: Scene) -
     plan = make_planner("rcs").plan(open_scene, START, target=np.array([30.0, 30.0, -50.0]))
     assert plan.status == "no_plan"
     assert TARGET[2] == 20.0
+
+
+def test_rcs_never_claims_no_plan_where_a_planner_found_one() -> None:
+    """On the committed results: every rcs 'no plan at resolution r' is on a problem that no
+    fixed-start planner solved (results/full/plans.csv, once it holds rcs, and the
+    benchmark's own run, benchmarks/results/planners_open.csv). ``straight`` is not counted:
+    it re-aims the needle at the target, a start orientation the others may not choose."""
+    import pandas as pd
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    plans = pd.read_csv(root / "results/full/plans.csv")
+    solved = set(map(tuple, plans[(plans["planner"] != "straight") & plans["success"].astype(bool)]
+                     [["scene_id", "start_index"]].itertuples(index=False)))
+    claims: set[tuple] = set()
+    sources = 0
+    rcs_rows = plans[plans["planner"] == "rcs"]
+    if len(rcs_rows):
+        sources += 1
+        claims |= set(map(tuple, rcs_rows[rcs_rows["status"] == "no_plan"][["scene_id", "start_index"]]
+                          .itertuples(index=False)))
+    bench = pd.read_csv(root / "benchmarks/results/planners_open.csv")
+    assert len(bench) >= 40 and bench["rcs_status"].notna().all()
+    sources += 1
+    for r in bench.itertuples():
+        if r.rcs_status == "no_plan":
+            claims.add((r.scene_id, r.start_index))
+        if "reached" in (r.rrt_status, r.fastrrt_status, r.aorrt_status):
+            solved.add((r.scene_id, r.start_index))
+    assert sources >= 1
+    assert not claims & solved, f"rcs claimed no plan where a planner solved: {sorted(claims & solved)}"

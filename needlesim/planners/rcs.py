@@ -57,7 +57,7 @@ from needlesim.plan import Plan
 from needlesim.planners import kernels as kn
 from needlesim.planners.base import bevel_angles, finish_plan, no_plan, prepare_scene
 from needlesim.planners.ompl import sampling_bounds
-from needlesim.planners.sampling import grid_error_bound, search_problem
+from needlesim.planners.sampling import grid_error_bound, scene_grid_pack, search_problem
 from needlesim.task import PAPER_TASK
 
 if TYPE_CHECKING:
@@ -183,8 +183,7 @@ class RCSPlanner:
         prepare_scene(scene, pose)
         grid = GridClearance(scene) if scene.obstacles else None
         kernels = kn.load_kernels() or kn.python_kernels()
-        pack = scene.cached(("kernel_grid_pack", tuple(grid.names) if grid is not None else ()),
-                            lambda: kn.pack_grid(grid))
+        pack = scene_grid_pack(scene, grid)
         search = _Levels(scene, config, pose, centre, kernels, pack, inside_threshold(scene, grid, pose, config))
         path, info = search.run()
         info.update({"algorithm": "rcs", "seed": config.seed, "time_limit": config.time_limit,

@@ -339,8 +339,13 @@ def kernel_context(scene: "Scene", grid: Any) -> "tuple[kn.Kernels, kn.GridPack]
     kernels = kn.load_kernels()
     if kernels is None:
         return None
+    return kernels, scene_grid_pack(scene, grid)
+
+
+def scene_grid_pack(scene: "Scene", grid: Any) -> "kn.GridPack":
+    """The scene's clearance grids packed for the kernels (:func:`kernels.pack_grid`), cached on the scene."""
     names = tuple(grid.names) if grid is not None else ()
-    return kernels, scene.cached(("kernel_grid_pack", names), lambda: kn.pack_grid(grid))
+    return scene.cached(("kernel_grid_pack", names), lambda: kn.pack_grid(grid))
 
 
 class SamplingPlanner:
