@@ -22,6 +22,7 @@ from needlesim.planners.base import (
     PLANNER_NAMES,
     POLICY_PLANNERS,
     SAMPLING_ALGORITHMS,
+    SEARCH_POLICY_PLANNERS,
     no_plan,
     resolve_start,
     resolve_target,
@@ -30,7 +31,7 @@ from needlesim.planners.base import (
 from needlesim.reachability import cached_solvability
 from needlesim.task import PAPER_TASK
 
-_SEARCH_ALGORITHMS = OMPL_ALGORITHMS + SAMPLING_ALGORITHMS
+_SEARCH_ALGORITHMS = OMPL_ALGORITHMS + SAMPLING_ALGORITHMS + SEARCH_POLICY_PLANNERS
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -103,15 +103,20 @@ class NeedleBatch:
         self._tip_clearance: np.ndarray | None = None  # grid clearance at the tips after step()
 
     # ------------------------------------------------------------------ state
-    def place(self, rows: np.ndarray | Sequence[int], scenes: np.ndarray | Sequence[int], starts: np.ndarray) -> None:
-        """Start needles ``rows`` on ``scenes`` at ``starts`` (M, 3) mm in the insertion frame."""
+    def place(self, rows: np.ndarray | Sequence[int], scenes: np.ndarray | Sequence[int], starts: np.ndarray,
+              state: dict[str, np.ndarray] | None = None) -> None:
+        """Start needles ``rows`` on ``scenes`` at ``starts`` (M, 3) mm in the insertion frame,
+        or, with ``state``, in the middle of an episode: ``state["quaternion"]`` (M, 4),
+        ``["bevel"]`` (M,) rad, ``["depth"]`` (M,) mm and ``["last_action"]`` (M,) (the
+        policy-guided search continues episodes from its tree's nodes)."""
         rows = np.asarray(rows, dtype=np.int64)
         self.scene[rows] = scenes
         self.position[rows] = starts
-        self.quaternion[rows] = INSERTION_QUATERNION
-        self.bevel[rows] = 0.0
-        self.depth[rows] = 0.0
-        self.last_action[rows] = 0.0
+        state = state or {}
+        self.quaternion[rows] = state.get("quaternion", INSERTION_QUATERNION)
+        self.bevel[rows] = state.get("bevel", 0.0)
+        self.depth[rows] = state.get("depth", 0.0)
+        self.last_action[rows] = state.get("last_action", 0.0)
         self.tumor_paid[rows] = False
         self.termination[rows] = 0
         self._tip_clearance = None

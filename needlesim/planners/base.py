@@ -43,6 +43,7 @@ __all__ = [
     "POLICY_ALGORITHMS",
     "POLICY_PLANNERS",
     "SAMPLED_POLICY_PLANNERS",
+    "SEARCH_POLICY_PLANNERS",
     "DEFAULT_POLICY_SAMPLES",
     "DEFAULT_POLICY_TEMPERATURE",
     "OMPL_ALGORITHMS",
@@ -81,7 +82,11 @@ DEFAULT_POLICY_TEMPERATURE = {"sac": 3.0, "ppo": 4.0, "ddpg": 3.0}
 """``PolicyConfig.temperature`` of the ``<algo>-sampled`` planners, chosen on the cohort's
 train split for the shipped models (benchmarks/results/policy_sampling.md)."""
 
-POLICY_PLANNERS = POLICY_ALGORITHMS + SAMPLED_POLICY_PLANNERS
+SEARCH_POLICY_PLANNERS = tuple(f"{algo}-search" for algo in POLICY_ALGORITHMS)
+"""Policy-guided search (:mod:`needlesim.planners.search`): the policy's rollouts as proposals,
+its critic ranking the nodes to branch from, fastrrt as the fallback (not in the paper)."""
+
+POLICY_PLANNERS = POLICY_ALGORITHMS + SAMPLED_POLICY_PLANNERS + SEARCH_POLICY_PLANNERS
 """Every planner name that rolls out a trained policy."""
 
 SAMPLING_ALGORITHMS = ("fastrrt", "aorrt")

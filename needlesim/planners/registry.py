@@ -18,11 +18,13 @@ from needlesim.planners.base import (
     POLICY_ALGORITHMS,
     SAMPLED_POLICY_PLANNERS,
     SAMPLING_ALGORITHMS,
+    SEARCH_POLICY_PLANNERS,
     Planner,
 )
 from needlesim.planners.policy import PolicyConfig, PolicyPlanner
 from needlesim.planners.ompl import OMPLPlanner, OMPLConfig
 from needlesim.planners.sampling import SamplingConfig, SamplingPlanner
+from needlesim.planners.search import PolicySearchPlanner, SearchConfig
 from needlesim.planners.straight import StraightConfig, StraightPlanner
 
 __all__ = ["make_planner"]
@@ -37,6 +39,8 @@ def make_planner(name: str, **kwargs: Any) -> Planner:
     for ``"sac-sampled"``, ``"ppo-sampled"``, ``"ddpg-sampled"`` (the same models with
     ``samples=`` :data:`~needlesim.planners.base.DEFAULT_POLICY_SAMPLES` and ``temperature=``
     :data:`~needlesim.planners.base.DEFAULT_POLICY_TEMPERATURE` by default);
+    :class:`~needlesim.planners.search.SearchConfig` for ``"sac-search"``, ``"ppo-search"``,
+    ``"ddpg-search"`` (the policy-guided search; e.g. ``time_limit=``, ``anytime=True``);
     :class:`StraightConfig` for ``"straight"``; :class:`SamplingConfig` for ``"fastrrt"``
     and ``"aorrt"`` (e.g. ``needle="variable"``). A ready config may be passed as
     ``config=`` instead.
@@ -55,6 +59,11 @@ def make_planner(name: str, **kwargs: Any) -> Planner:
             kwargs.setdefault("samples", DEFAULT_POLICY_SAMPLES)
             kwargs.setdefault("temperature", DEFAULT_POLICY_TEMPERATURE[algo])
         return PolicyPlanner(algo, _config(PolicyConfig, key, kwargs), name=key)
+    if key in SEARCH_POLICY_PLANNERS:
+        algo = key.removesuffix("-search")
+        if "config" not in kwargs:
+            kwargs.setdefault("temperature", DEFAULT_POLICY_TEMPERATURE[algo])
+        return PolicySearchPlanner(algo, _config(SearchConfig, key, kwargs), name=key)
     if key in SAMPLING_ALGORITHMS:
         return SamplingPlanner(key, _config(SamplingConfig, key, kwargs))
     if key == "straight":

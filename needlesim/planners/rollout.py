@@ -23,7 +23,7 @@ import numpy as np
 from needlesim.plan import Plan
 from gymnasium import spaces
 
-__all__ = ["NumpyActor", "record_plan", "rollout"]
+__all__ = ["NumpyActor", "apply_layers", "record_plan", "rollout", "torch_layers"]
 
 _STATUS = {0: "max_depth", 1: "reached", 2: "collision", 3: "out_of_bounds", 4: "max_depth"}
 
@@ -34,6 +34,54 @@ def _relu(x: np.ndarray) -> np.ndarray:
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:
     return 1.0 / (1.0 + np.exp(-x))
+
+
+def torch_layers(modules: Any) -> list[tuple[str, Any]]:
+    """The (kind, value) numpy layers of torch ``modules`` (an iterable of modules), in order:
+    ``("linear", (weight (in, out) float32, bias))`` and ``("act", function)``."""
+    # lazy: torch is heavy; only the policy planners need it
+    from torch import nn
+
+    layers: list[tuple[str, Any]] = []
+    for module in modules:
+        if isinstance(module, nn.Linear):
+            weight = module.weight.detach().cpu().numpy().astype(np.float32).T.copy()
+            bias = module.bias.detach().cpu().numpy().astype(np.float32).copy() if module.bias is not None else None
+            layers.append(("linear", (weight, bias)))
+        elif isinstance(module, nn.ReLU):
+            layers.append(("act", _relu))
+        elif isinstance(module, nn.Tanh):
+            layers.append(("act", np.tanh))
+        elif isinstance(module, nn.Sigmoid):
+            layers.append(("act", _sigmoid))
+        elif isinstance(module, nn.LeakyReLU):
+            slope = float(module.negative_slope)
+            layers.append(("act", lambda x, a=slope: np.where(x > 0, x, a * x)))
+        elif isinstance(module, nn.ELU):
+            alpha = float(module.alpha)
+            layers.append(("act", lambda x, a=alpha: np.where(x > 0, x, a * np.expm1(x))))
+        elif isinstance(module, (nn.Identity, nn.Flatten)):
+            continue
+        elif isinstance(module, nn.Sequential):
+            layers.extend(torch_layers(module))
+        else:
+            raise ValueError(f"the fast rollout cannot evaluate a {type(module).__name__} layer")
+    return layers
+
+
+
+def apply_layers(layers: list[tuple[str, Any]], x: np.ndarray) -> np.ndarray:
+    """``x`` (N, D) through the layers of :func:`torch_layers`."""
+    for kind, value in layers:
+        if kind == "linear":
+            weight, bias = value
+            x = x @ weight
+            if bias is not None:
+                x = x + bias
+        else:
+            x = value(x)
+    return x
+
 
 
 class NumpyActor:
@@ -104,47 +152,11 @@ class NumpyActor:
             raise ValueError(f"the fast rollout needs SB3's FlattenExtractor, got {type(extractor).__name__}")
 
     def _sequential(self, modules: Any) -> list[tuple[str, Any]]:
-        """The (kind, value) layers of torch ``modules``, in order."""
-        # lazy: torch is heavy; only the policy planners need it
-        from torch import nn
-
-        layers: list[tuple[str, Any]] = []
-        for module in modules:
-            if isinstance(module, nn.Linear):
-                weight = module.weight.detach().cpu().numpy().astype(np.float32).T.copy()
-                bias = module.bias.detach().cpu().numpy().astype(np.float32).copy() if module.bias is not None else None
-                layers.append(("linear", (weight, bias)))
-            elif isinstance(module, nn.ReLU):
-                layers.append(("act", _relu))
-            elif isinstance(module, nn.Tanh):
-                layers.append(("act", np.tanh))
-            elif isinstance(module, nn.Sigmoid):
-                layers.append(("act", _sigmoid))
-            elif isinstance(module, nn.LeakyReLU):
-                slope = float(module.negative_slope)
-                layers.append(("act", lambda x, a=slope: np.where(x > 0, x, a * x)))
-            elif isinstance(module, nn.ELU):
-                alpha = float(module.alpha)
-                layers.append(("act", lambda x, a=alpha: np.where(x > 0, x, a * np.expm1(x))))
-            elif isinstance(module, (nn.Identity, nn.Flatten)):
-                continue
-            elif isinstance(module, nn.Sequential):
-                layers.extend(self._sequential(module))
-            else:
-                raise ValueError(f"the fast rollout cannot evaluate a {type(module).__name__} layer")
-        return layers
+        return torch_layers(modules)
 
     @staticmethod
     def _apply(layers: list[tuple[str, Any]], x: np.ndarray) -> np.ndarray:
-        for kind, value in layers:
-            if kind == "linear":
-                weight, bias = value
-                x = x @ weight
-                if bias is not None:
-                    x = x + bias
-            else:
-                x = value(x)
-        return x
+        return apply_layers(layers, x)
 
     def _latent(self, observations: np.ndarray) -> np.ndarray:
         return self._apply(self.layers, np.asarray(observations, dtype=np.float32).reshape(-1, self.observation_size))
@@ -186,15 +198,21 @@ def rollout(
     bank: Any = None,
     explore: np.ndarray | None = None,
     rng: np.random.Generator | None = None,
+    state: dict[str, np.ndarray] | None = None,
+    first_actions: np.ndarray | None = None,
 ) -> tuple[list[dict[str, Any]], float]:
     """Roll the actor out from ``starts`` (M, 3) mm, needle m on ``contexts[scene_of[m]]``.
 
     ``bank``: the contexts' grid bank if already built. ``explore`` (M,) bool: needles whose
     every action is drawn with ``actor.sample(observations, rng)`` (a :class:`NumpyActor`)
-    instead of the deterministic ``actor(observations)``. Returns one record per needle
-    (``poses`` (n+1, 7), ``bevels`` (n,), ``rolls`` (n,), ``termination`` code,
-    ``min_clearance``: the smallest grid clearance in mm at the end of any step, inf for none)
-    and the wall time of the rollout in seconds.
+    instead of the deterministic ``actor(observations)``. ``state``: episodes continued from
+    the middle (:meth:`~needlesim.env.vector.NeedleBatch.place`'s ``state``: orientation,
+    bevel, depth, last action per needle; default: fresh episodes in the insertion frame).
+    ``first_actions`` (M, A): the first step's actions in the [-1, 1] box instead of the
+    actor's. Returns one record per needle (``poses`` (n+1, 7), ``bevels`` (n,), ``rolls``
+    (n,), ``actions`` (n,) the clipped actions, ``clearances`` (n,) grid clearance in mm at
+    each step's end, ``termination`` code, ``min_clearance``: the smallest of
+    ``clearances``, inf for none) and the wall time of the rollout in seconds.
     """
     # lazy: loads FCL, trimesh, scipy; needed only when this runs
     from needlesim.env.vector import NeedleBatch
@@ -207,11 +225,13 @@ def rollout(
     # Contact fractions only where the outcome depends on them: the same terminations (tested).
     batch = NeedleBatch(contexts, config, m, exact_fractions=False, bank=bank)
     began = time.perf_counter()
-    batch.place(np.arange(m), scene_of, np.asarray(starts, dtype=np.float64).reshape(m, 3))
+    batch.place(np.arange(m), scene_of, np.asarray(starts, dtype=np.float64).reshape(m, 3), state)
     limit = config.max_steps + 1
     poses = np.empty((limit + 1, m, 7))
     bevels = np.empty((limit, m))
     rolls = np.empty((limit, m))
+    actions_taken = np.empty((limit, m))
+    clearances = np.empty((limit, m))
     poses[0, :, :3], poses[0, :, 3:] = batch.position, batch.quaternion
     length = np.zeros(m, dtype=np.int64)
     min_clearance = np.full(m, np.inf)
@@ -219,27 +239,32 @@ def rollout(
     for step_index in range(limit):
         if len(active) == 0:
             break
-        observations = batch.observe(active)
         draw = sampled[active]
-        if draw.any():
+        if step_index == 0 and first_actions is not None:
+            actions = np.asarray(first_actions, dtype=np.float64).reshape(m, -1)
+        elif draw.any():
+            observations = batch.observe(active)
             actions = np.empty((len(active), actor.low.size))  # type: ignore[union-attr]
             actions[draw] = actor.sample(observations[draw], rng)  # type: ignore[union-attr]
             if not draw.all():
                 actions[~draw] = actor(observations[~draw])
         else:
-            actions = actor(observations)
+            actions = actor(batch.observe(active))
         events = batch.step(actions, active)
         poses[step_index + 1, active, :3] = batch.position[active]
         poses[step_index + 1, active, 3:] = batch.quaternion[active]
         bevels[step_index, active] = batch.bevel[active]
         rolls[step_index, active] = events["roll"]
+        actions_taken[step_index, active] = batch.last_action[active]
+        clearances[step_index, active] = events["clearance"]
         min_clearance[active] = np.minimum(min_clearance[active], events["clearance"])
         length[active] += 1
         active = active[events["termination"] == 0]
     elapsed = time.perf_counter() - began
     records = [
         {"poses": poses[: length[j] + 1, j].copy(), "bevels": bevels[: length[j], j].copy(),
-         "rolls": rolls[: length[j], j].copy(), "termination": int(batch.termination[j]),
+         "rolls": rolls[: length[j], j].copy(), "actions": actions_taken[: length[j], j].copy(),
+         "clearances": clearances[: length[j], j].copy(), "termination": int(batch.termination[j]),
          "min_clearance": float(min_clearance[j])}
         for j in range(m)
     ]

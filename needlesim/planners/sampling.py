@@ -364,18 +364,7 @@ class SamplingPlanner:
             return no_plan(self.name, pose, centre, config.target_radius,
                            f"{self.algorithm} found no path in {elapsed:.3g} s ({info['nodes']} nodes)",
                            computation_time=elapsed, status="timeout", info=info, **common)
-        tree = search.tree
-        nodes = tree.path(node)
-        steps = nodes[1:]
-        poses = np.concatenate([tree.positions[nodes], tree.quaternions[nodes]], axis=1)
-        rolls = tree.rolls[steps].copy()
-        curvatures = tree.kappas[steps].copy() if config.needle == "variable" else None
-        info["distance_to_target"] = float(np.linalg.norm(poses[-1, :3] - centre))
-        plan = Plan(
-            poses=poses, actions=bevel_angles(rolls), rolls=rolls, target=centre, planner=self.name,
-            computation_time=elapsed, reached_target=True, status="reached",
-            target_radius=config.target_radius, info=info, curvatures=curvatures, **common,
-        )
+        plan = search.plan_of(node, self.name, elapsed, info)
         return finish_plan(scene, plan, needle_radius=config.needle_radius, max_insertion=config.max_insertion,
                            entry_exemption=config.entry_exemption)
 
@@ -401,6 +390,35 @@ class _Search:
         self.best_node: int | None = None
         self.history: list[list[float]] = []
         self.counts = {"iterations": 0, "propagations": 0, "grid_cleared": 0, "exact_checks": 0}
+
+    def add_nodes(self, positions: np.ndarray, quaternions: np.ndarray, parents: np.ndarray, rolls: np.ndarray,
+                  depths: np.ndarray, clearances: np.ndarray) -> np.ndarray:
+        """Seed the tree with steps found elsewhere (the policy-guided search's tree): (M, 3)
+        positions, (M, 4) orientations, parent node indices in this tree (M,), the roll before
+        each step (M,) rad, depths in steps (M,) and shaft clearances (M,) mm (the smallest
+        along the path). The steps must already be collision-free; each costs its length
+        (no clearance penalty). Returns their node indices."""
+        config = self.config
+        depths = np.asarray(depths, dtype=np.int64)
+        count = depths.size
+        return self.tree.add(positions, quaternions, parents, rolls, np.full(count, config.kappa), depths,
+                             depths * config.step_length, clearances, np.ones(count, dtype=bool))
+
+    def plan_of(self, node: int, name: str, elapsed: float, info: dict[str, Any]) -> Plan:
+        """The (not yet validated) plan of the tree path from the root to ``node``;
+        ``info`` gains ``distance_to_target``."""
+        config, tree = self.config, self.tree
+        nodes = tree.path(node)
+        steps = nodes[1:]
+        poses = np.concatenate([tree.positions[nodes], tree.quaternions[nodes]], axis=1)
+        rolls = tree.rolls[steps].copy()
+        curvatures = tree.kappas[steps].copy() if config.needle == "variable" else None
+        info["distance_to_target"] = float(np.linalg.norm(poses[-1, :3] - self.target))
+        return Plan(
+            poses=poses, actions=bevel_angles(rolls), rolls=rolls, target=self.target, planner=name,
+            computation_time=elapsed, reached_target=True, status="reached", target_radius=config.target_radius,
+            info=info, curvatures=curvatures, step_length=config.step_length, kappa=config.kappa,
+        )
 
     # -- geometry ---------------------------------------------------------------
     def _grid_clearance(self, points: np.ndarray) -> np.ndarray:

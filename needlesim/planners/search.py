@@ -1,0 +1,480 @@
+"""Policy-guided search: a trained policy proposes, its critic ranks, a sampling planner backs it up.
+
+``sac-search``, ``ppo-search`` and ``ddpg-search`` plan with a tree of needle states grown from
+the policy's own rollouts (in the spirit of MPNet's neural planner with a classical fallback,
+and of AlphaZero's policy-as-proposal / critic-as-heuristic search):
+
+1. **Proposals**: from every start, ``samples`` rollouts in one batch, the deterministic one
+   and ``samples - 1`` drawn from the policy at ``temperature`` -- exactly the rollouts of the
+   ``<algo>-sampled`` planner with the same seed, so the search is never worse than it. Every
+   state they visit before their end becomes a node of the problem's tree.
+2. **Branching** (backtracking): while a problem is unsolved, each round picks
+   ``branch_nodes`` of its open nodes -- the best by the critic's value ``V(s)`` (SAC/DDPG:
+   ``Q(s, pi(s))``, the smaller twin; PPO: its value network), less ``expansion_penalty``
+   per earlier expansion, and one at random -- tries ``branch_rolls`` stratified actions
+   (other rolls) at each, keeps the ``branch_dives`` the critic's ``Q(s, a)`` ranks best
+   (PPO: a random subset) and continues each with the deterministic policy. A rollout that
+   hits an obstacle or leaves the volume adds its states up to the last safe one; a node
+   whose every branch fails its first step is a dead end and is closed; a node is expanded at
+   most ``max_expansions`` times. All problems' nodes are scored, and all their branches
+   rolled out, in one batch per round.
+3. **Fallback**: when a problem's proposals are exhausted (no open node left) or its policy
+   phase has used ``policy_fraction`` of the time limit, the batched RRT ``fastrrt``
+   (:mod:`needlesim.planners.sampling`) continues from the policy's whole tree for the rest
+   of the time limit (its samples extend the nearest node, the policy's included), so the
+   search is complete in fastrrt's sense. ``fallback="group"`` runs it only for a
+   ``(scene, starts, target)`` group none of whose starts is solved (the entry search needs
+   one good entry, not every one); ``"none"`` never.
+
+Every rollout step passes the batched environment's collision test (grid bound, exact swept
+check where the grid cannot clear it); the chosen plan is re-validated from scratch
+(:func:`needlesim.planners.base.finish_plan`), and of several reached candidates the one with
+the largest grid clearance that the validator accepts is returned. ``plan.info
+["min_clearance_mm"]`` is :func:`needlesim.distance.path_clearance` of the plan's dense
+points (what the benchmark measures), never an estimate.
+
+**Anytime**: with ``anytime=True`` a solved problem keeps branching (and collecting reached
+leaves) until the time limit; the clearest valid one is returned.
+
+**Time**: a round's wall time is shared among the problems it advanced, in proportion to
+their rollouts; ``computation_time`` is a problem's share of the proposal and branching
+rounds plus its own fallback search, ``info["first_solution_time"]`` the share at the end of
+the round that first reached the target. Set-up (model, grids, FCL trees, the solvability
+oracle's screening) and the final validation are not timed, as for every planner.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Sequence
+
+import numpy as np
+
+from needlesim.distance import path_clearance
+from needlesim.kinematics import INSERTION_QUATERNION, Pose
+from needlesim.plan import Plan
+from needlesim.planners.base import finish_plan
+from needlesim.planners.critic import NumpyCritic
+from needlesim.planners.policy import PolicyConfig, PolicyPlanner
+from needlesim.planners.rollout import rollout
+from needlesim.planners.sampling import SamplingConfig, _Search
+from needlesim.env.clearance import GridClearance
+
+if TYPE_CHECKING:
+    from needlesim.scene import Scene
+
+__all__ = ["SEARCH_FALLBACKS", "SearchConfig", "PolicySearchPlanner"]
+
+SEARCH_FALLBACKS = ("each", "group", "none")
+"""When the sampling fallback runs: for every unsolved start, only for a group with none
+solved, never."""
+
+_REACHED, _DEPTH = 1, 4  # rollout termination codes (needlesim.env.vector.TERMINATION_CODES)
+
+
+@dataclass(frozen=True)
+class SearchConfig(PolicyConfig):
+    """Settings of the policy-guided search (the :class:`PolicyConfig` fields, and these).
+
+    Attributes:
+        time_limit: wall-clock limit per problem, s (> 0, finite).
+        samples: proposal rollouts per start (the deterministic one and ``samples - 1`` drawn).
+        branch_nodes: nodes expanded per unsolved problem and round.
+        branch_rolls: actions tried at each expanded node (stratified over the action box).
+        branch_dives: of those, how many are continued with the policy (the critic's best).
+        max_expansions: times a node may be expanded.
+        expansion_penalty: subtracted from a node's standardised value per earlier expansion.
+        max_rounds: branching rounds per problem at most.
+        policy_fraction: share of ``time_limit`` the proposal and branching rounds may use
+            before the fallback takes over (1: the fallback only runs once no node is open).
+        fallback: ``"each"``, ``"group"`` or ``"none"`` (:data:`SEARCH_FALLBACKS`; module docstring).
+        anytime: keep branching after the first solution until the time limit.
+    """
+
+    time_limit: float = 1.0
+    samples: int = 16
+    branch_nodes: int = 4
+    branch_rolls: int = 8
+    branch_dives: int = 3
+    max_expansions: int = 2
+    expansion_penalty: float = 1.0
+    max_rounds: int = 64
+    policy_fraction: float = 0.3
+    fallback: str = "each"
+    anytime: bool = False
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        limit = self.time_limit
+        if isinstance(limit, bool) or not isinstance(limit, (int, float)) or not math.isfinite(limit) or limit <= 0:
+            raise ValueError(f"SearchConfig.time_limit must be a finite number of seconds > 0, got {limit!r}")
+        for name in ("branch_nodes", "branch_rolls", "branch_dives", "max_expansions", "max_rounds"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"SearchConfig.{name} must be an int >= 1, got {value!r}")
+        if self.branch_dives > self.branch_rolls:
+            raise ValueError(f"SearchConfig.branch_dives ({self.branch_dives}) must be <= branch_rolls "
+                             f"({self.branch_rolls})")
+        if not (isinstance(self.expansion_penalty, (int, float)) and math.isfinite(self.expansion_penalty)
+                and self.expansion_penalty >= 0):
+            raise ValueError(f"SearchConfig.expansion_penalty must be a finite number >= 0, got {self.expansion_penalty!r}")
+        if not (isinstance(self.policy_fraction, (int, float)) and 0 < self.policy_fraction <= 1):
+            raise ValueError(f"SearchConfig.policy_fraction must be in (0, 1], got {self.policy_fraction!r}")
+        if self.fallback not in SEARCH_FALLBACKS:
+            raise ValueError(f"SearchConfig.fallback must be one of {SEARCH_FALLBACKS}, got {self.fallback!r}")
+
+
+class _Nodes:
+    """Growable arrays of the search's nodes (every problem's tree in one set of arrays)."""
+
+    _FIELDS = {"job": (np.int64, ()), "parent": (np.int64, ()), "position": (np.float64, (3,)),
+               "quaternion": (np.float64, (4,)), "bevel": (np.float64, ()), "steps": (np.int64, ()),
+               "last_action": (np.float64, ()), "roll": (np.float64, ()), "clearance": (np.float64, ()),
+               "value": (np.float64, ()), "expansions": (np.int64, ()), "open": (bool, ())}
+
+    def __init__(self, capacity: int = 4096) -> None:
+        self.size = 0
+        for name, (dtype, shape) in self._FIELDS.items():
+            setattr(self, name, np.zeros((capacity,) + shape, dtype=dtype))
+
+    def add(self, **columns: np.ndarray) -> np.ndarray:
+        """Append nodes (every field of :attr:`_FIELDS`); returns their indices."""
+        count = len(columns["job"])
+        capacity = self.job.shape[0]
+        if self.size + count > capacity:
+            new = max(self.size + count, 2 * capacity)
+            for name in self._FIELDS:
+                old = getattr(self, name)
+                array = np.zeros((new,) + old.shape[1:], dtype=old.dtype)
+                array[: self.size] = old[: self.size]
+                setattr(self, name, array)
+        rows = np.arange(self.size, self.size + count)
+        for name in self._FIELDS:
+            getattr(self, name)[rows] = columns[name]
+        self.size += count
+        return rows
+
+    def path(self, node: int) -> list[int]:
+        """Node indices from the root to ``node``."""
+        nodes = [int(node)]
+        while self.parent[nodes[-1]] >= 0:
+            nodes.append(int(self.parent[nodes[-1]]))
+        return nodes[::-1]
+
+    def state(self, nodes: np.ndarray, step_length: float) -> dict[str, np.ndarray]:
+        """The batched environment's mid-episode state of ``nodes`` (NeedleBatch.place)."""
+        return {"quaternion": self.quaternion[nodes], "bevel": self.bevel[nodes],
+                "depth": self.steps[nodes] * step_length, "last_action": self.last_action[nodes]}
+
+
+class PolicySearchPlanner(PolicyPlanner):
+    """``<algo>-search``: the policy-guided search of the module docstring.
+
+    ``plan``, ``plan_many`` and ``plan_problems`` as :class:`PolicyPlanner` (the screening of
+    starts the needle cannot take, the oracle, the per-scene set-up); every problem is searched
+    in the same batched rounds. Needs a flat-observation (non-HER) model.
+    """
+
+    def __init__(self, algo: str, config: SearchConfig | None = None, name: str | None = None) -> None:
+        config = config if config is not None else SearchConfig()
+        if not isinstance(config, SearchConfig):
+            raise ValueError(f"config must be a SearchConfig, got {type(config).__name__}")
+        super().__init__(algo, config, name=name if name is not None else f"{algo}-search")
+        if self.her:
+            raise ValueError(f"{self.name}: the search needs a flat-observation model; {self.model_path} is a HER "
+                             "(goal-conditioned) model")
+        self._critic: NumpyCritic | None = None
+
+    def plan(self, scene: "Scene", start: Any, target: Any = None) -> Plan:
+        """Search from ``start`` (a position; the episode starts in the insertion frame) to
+        ``target`` (default: the scene's target)."""
+        return self.plan_problems([(scene, [start], target)])[0][0]
+
+    def _roll_jobs(self, jobs: list[tuple[int, int, np.ndarray, int]], contexts: list[Any],
+                   centres: list[np.ndarray], results: list[list[Plan | None]]) -> None:
+        """Search every job (problem, slot, start, context) and put its plan in ``results``."""
+        if self._critic is None:
+            self._critic = NumpyCritic(self._model, self._actor)
+        search = _BatchSearch(self, jobs, contexts, centres)
+        search.run()
+        for index, (p, slot, _, _) in enumerate(jobs):
+            results[p][slot] = search.result(index)
+
+
+class _BatchSearch:
+    """The rounds of one batched search over several jobs (module docstring)."""
+
+    def __init__(self, planner: PolicySearchPlanner, jobs: list[tuple[int, int, np.ndarray, int]],
+                 contexts: list[Any], centres: list[np.ndarray]) -> None:
+        self.planner, self.config, self.env_config = planner, planner.config, planner.env_config
+        self.contexts, self.centres = contexts, centres
+        self.bank = planner._bank(contexts)
+        self.critic: NumpyCritic = planner._critic  # type: ignore[assignment]
+        self.actor = planner._actor
+        self.jobs = jobs
+        n = len(jobs)
+        self.group = np.array([job[0] for job in jobs], dtype=np.int64)
+        self.context_of = np.array([job[3] for job in jobs], dtype=np.int64)
+        self.rng = np.random.default_rng(self.config.seed)
+        self.nodes = _Nodes()
+        self.spent = np.zeros(n)              # s of search charged to each job
+        self.first_solution = np.full(n, math.nan)
+        self.rounds = np.zeros(n, dtype=np.int64)
+        self.reached: list[list[int]] = [[] for _ in range(n)]  # goal leaves per job
+        self.proposals: list[dict[str, Any]] = []  # each job's deterministic rollout record
+        self.fallback: list[Plan | None] = [None] * n
+        self.counts = {"rollouts": 0, "branched_nodes": 0, "dead_ends": 0}
+        roots = self.nodes.add(job=np.arange(n), parent=np.full(n, -1), position=np.stack([j[2] for j in jobs]),
+                               quaternion=np.tile(np.asarray(INSERTION_QUATERNION, dtype=np.float64), (n, 1)), bevel=np.zeros(n),
+                               steps=np.zeros(n, dtype=np.int64), last_action=np.zeros(n), roll=np.zeros(n),
+                               clearance=np.full(n, np.inf), value=np.full(n, np.nan),
+                               expansions=np.zeros(n, dtype=np.int64), open=np.ones(n, dtype=bool))
+        self.roots = roots
+
+    # ------------------------------------------------------------------ rollouts -> nodes
+    def _dive(self, starts: np.ndarray, first_actions: np.ndarray | None, explore: np.ndarray | None
+              ) -> list[dict[str, Any]]:
+        """Roll the policy out from nodes ``starts`` (one batch), add the visited states as
+        nodes, record goal leaves and charge the wall time to the jobs; returns the records."""
+        nodes, config = self.nodes, self.env_config
+        records, elapsed = rollout(self.contexts, self.context_of[nodes.job[starts]], nodes.position[starts], config,
+                                   self.actor, self.bank, explore=explore, rng=self.rng,
+                                   state=nodes.state(starts, config.step_length), first_actions=first_actions)
+        began = time.perf_counter()
+        self.counts["rollouts"] += len(records)
+        for start, record in zip(starts, records):
+            self._add_record(int(start), record)
+        self._charge(nodes.job[starts], elapsed + time.perf_counter() - began)
+        return records
+
+    def _add_record(self, start: int, record: dict[str, Any]) -> None:
+        """The states of one rollout from node ``start`` as a chain of nodes (up to the last
+        safe one when it ended in an obstacle or out of the volume)."""
+        nodes, config = self.nodes, self.env_config
+        termination = record["termination"]
+        count = len(record["rolls"]) if termination in (_REACHED, _DEPTH, 0) else len(record["rolls"]) - 1
+        if count <= 0:
+            return
+        job = int(nodes.job[start])
+        steps = nodes.steps[start] + np.arange(1, count + 1)
+        clearance = np.minimum.accumulate(np.minimum(record["clearances"][:count], nodes.clearance[start]))
+        distance = np.linalg.norm(record["poses"][1:count + 1, :3] - self.centres[self.group[job]], axis=1)
+        hopeless = steps * config.step_length + distance - config.target_radius > config.max_insertion + 1e-9
+        is_open = ~hopeless & (steps < config.max_steps)
+        if termination == _REACHED:
+            is_open[-1] = False
+        added = nodes.add(job=np.full(count, job), parent=np.concatenate([[start], np.arange(count - 1) + nodes.size]),
+                          position=record["poses"][1:count + 1, :3], quaternion=record["poses"][1:count + 1, 3:],
+                          bevel=record["bevels"][:count], steps=steps, last_action=record["actions"][:count],
+                          roll=record["rolls"][:count], clearance=clearance, value=np.full(count, np.nan),
+                          expansions=np.zeros(count, dtype=np.int64), open=is_open)
+        if termination == _REACHED:
+            self.reached[job].append(int(added[-1]))
+
+    def _charge(self, jobs: np.ndarray, seconds: float) -> None:
+        """Share ``seconds`` among ``jobs`` (one entry per rollout, so in proportion to them)."""
+        counts = np.bincount(jobs, minlength=len(self.jobs))
+        self.spent += seconds * counts / max(int(counts.sum()), 1)
+
+    # ------------------------------------------------------------------ the rounds
+    def run(self) -> None:
+        """Proposals, branching rounds, then the fallback (module docstring)."""
+        config = self.config
+        k = config.samples
+        n = len(self.jobs)
+        explore = np.tile(np.arange(k) > 0, n)
+        records = self._dive(np.repeat(self.roots, k), None, explore)
+        self.proposals = records[::k]
+        self._mark_solved()
+        while True:
+            active = self._active()
+            if not active.any():
+                break
+            self._branch(active)
+            self.rounds[active] += 1
+            self._mark_solved()
+        self._fall_back()
+
+    def _mark_solved(self) -> None:
+        for job, leaves in enumerate(self.reached):
+            if leaves and math.isnan(self.first_solution[job]):
+                self.first_solution[job] = self.spent[job]
+
+    def _solved_groups(self) -> set[int]:
+        return {int(self.group[job]) for job, leaves in enumerate(self.reached) if leaves}
+
+    def _active(self) -> np.ndarray:
+        """(J,) bool: jobs that take part in the next branching round."""
+        config = self.config
+        solved = np.array([bool(leaves) for leaves in self.reached])
+        budget = np.where(solved, config.time_limit, config.policy_fraction * config.time_limit)
+        active = (self.spent < budget) & (self.rounds < config.max_rounds)
+        if not config.anytime:
+            active &= ~solved
+            if config.fallback == "group":
+                active &= ~np.isin(self.group, list(self._solved_groups()))
+        size = self.nodes.size
+        has_open = np.bincount(self.nodes.job[:size][self._selectable()], minlength=len(self.jobs)) > 0
+        return active & has_open
+
+    def _selectable(self) -> np.ndarray:
+        nodes = self.nodes
+        size = nodes.size
+        return nodes.open[:size] & (nodes.expansions[:size] < self.config.max_expansions)
+
+    def _observe(self, node_ids: np.ndarray) -> np.ndarray:
+        """(M, D) observations of nodes ``node_ids`` (the environment's, in one batch)."""
+        # lazy: the batched environment loads FCL and trimesh; only needed once a search runs
+        from needlesim.env.vector import NeedleBatch
+
+        nodes, config = self.nodes, self.env_config
+        batch = NeedleBatch(self.contexts, config, len(node_ids), exact_fractions=False, bank=self.bank)
+        batch.place(np.arange(len(node_ids)), self.context_of[nodes.job[node_ids]], nodes.position[node_ids],
+                    nodes.state(node_ids, config.step_length))
+        return batch.observe()
+
+    def _select(self, active: np.ndarray) -> np.ndarray:
+        """The nodes to expand this round: per active job the ``branch_nodes - 1`` best by
+        standardised critic value less the expansion penalty, and one more at random."""
+        config, nodes = self.config, self.nodes
+        size = nodes.size
+        candidates = np.nonzero(self._selectable() & active[nodes.job[:size]])[0]
+        unscored = candidates[np.isnan(nodes.value[candidates])]
+        if unscored.size:
+            nodes.value[unscored] = self.critic.value(self._observe(unscored))
+        chosen = []
+        jobs = nodes.job[candidates]
+        order = np.argsort(jobs, kind="stable")
+        candidates, jobs = candidates[order], jobs[order]
+        splits = np.flatnonzero(np.diff(jobs)) + 1
+        for group in np.split(candidates, splits):
+            values = nodes.value[group]
+            spread = float(values.std()) or 1.0
+            score = (values - values.mean()) / spread - config.expansion_penalty * nodes.expansions[group]
+            best = group[np.argsort(-score, kind="stable")[: max(config.branch_nodes - 1, 1)]]
+            rest = np.setdiff1d(group, best)
+            if config.branch_nodes > 1 and rest.size:
+                best = np.append(best, self.rng.choice(rest))
+            chosen.append(best)
+        return np.concatenate(chosen) if chosen else np.zeros(0, dtype=np.int64)
+
+    def _branch(self, active: np.ndarray) -> None:
+        """One round: expand the selected nodes with other rolls, continue the best with the policy."""
+        config, nodes = self.config, self.nodes
+        began = time.perf_counter()
+        chosen = self._select(active)
+        if chosen.size == 0:
+            return
+        nodes.expansions[chosen] += 1
+        self.counts["branched_nodes"] += int(chosen.size)
+        r, d = config.branch_rolls, config.branch_dives
+        offsets = self.rng.random((chosen.size, 1))
+        actions = -1.0 + 2.0 * (np.arange(r)[None, :] + offsets) / r  # stratified over the action box
+        if self.critic.has_q:
+            observations = np.repeat(self._observe(chosen), r, axis=0)
+            q = self.critic.q(observations, actions.reshape(-1, 1)).reshape(chosen.size, r)
+            picks = np.argsort(-q, axis=1)[:, :d]
+        else:
+            picks = np.argsort(self.rng.random((chosen.size, r)), axis=1)[:, :d]
+        first = np.take_along_axis(actions, picks, axis=1).reshape(-1, 1)
+        starts = np.repeat(chosen, d)
+        self._charge(nodes.job[starts], time.perf_counter() - began)
+        records = self._dive(starts, first, None)
+        failed_first = np.array([r["termination"] not in (0, _REACHED, _DEPTH) and len(r["rolls"]) == 1
+                                 for r in records]).reshape(chosen.size, d)
+        dead = chosen[failed_first.all(axis=1)]
+        nodes.open[dead] = False
+        self.counts["dead_ends"] += int(dead.size)
+
+    # ------------------------------------------------------------------ fallback and results
+    def _fall_back(self) -> None:
+        """fastrrt from each unsolved job's tree for the rest of its time limit."""
+        config = self.config
+        if config.fallback == "none":
+            return
+        solved_groups = self._solved_groups()
+        for job, leaves in enumerate(self.reached):
+            if leaves or (config.fallback == "group" and int(self.group[job]) in solved_groups):
+                continue
+            remaining = config.time_limit - self.spent[job]
+            if remaining <= 0:
+                continue
+            self.fallback[job] = self._sampling_search(job, remaining)
+
+    def _sampling_search(self, job: int, seconds: float) -> Plan | None:
+        """fastrrt seeded with job ``job``'s tree; its (unvalidated) plan, or None."""
+        env, nodes = self.env_config, self.nodes
+        context = self.contexts[self.context_of[job]]
+        scene = context.scene
+        sampling = SamplingConfig(time_limit=seconds, seed=self.config.seed, step_length=env.step_length,
+                                  kappa=env.kappa, max_insertion=env.max_insertion, target_radius=env.target_radius,
+                                  needle_radius=env.needle_radius)
+        root = int(self.roots[job])
+        start = Pose.unchecked(nodes.position[root].copy(), nodes.quaternion[root].copy())
+        centre = self.centres[self.group[job]]
+        search = _Search(scene, sampling, start, centre, self.rng, GridClearance(scene) if scene.obstacles else None,
+                         anytime=False)
+        size = nodes.size
+        mine = np.nonzero((nodes.job[:size] == job) & (np.arange(size) != root))[0]  # parents come first
+        index = np.full(size, -1, dtype=np.int64)
+        index[root] = 0
+        if mine.size:
+            index[mine] = np.arange(1, mine.size + 1)
+            search.add_nodes(nodes.position[mine], nodes.quaternion[mine], index[nodes.parent[mine]], nodes.roll[mine],
+                             nodes.steps[mine], nodes.clearance[mine])
+            search.tree.open[1:mine.size + 1] = nodes.open[mine]
+        node, info = search.run()
+        self.spent[job] += info.pop("elapsed")
+        for key in ("min_clearance_mm", "history"):  # grid estimates: no claim of clearance
+            info.pop(key, None)
+        if node is None:
+            return None
+        return search.plan_of(node, self.planner.name, float(self.spent[job]), {"fallback_search": info})
+
+    def _candidate(self, leaf: int) -> dict[str, Any]:
+        """The rollout-style record of the tree path to ``leaf``."""
+        nodes = self.nodes
+        path = np.array(self.nodes.path(leaf))
+        steps = path[1:]
+        return {"poses": np.concatenate([nodes.position[path], nodes.quaternion[path]], axis=1),
+                "bevels": nodes.bevel[steps].copy(), "rolls": nodes.roll[steps].copy(), "termination": _REACHED,
+                "min_clearance": float(nodes.clearance[leaf])}
+
+    def result(self, job: int) -> Plan:
+        """The validated plan of job ``job``, with the search's statistics in ``info``."""
+        planner, env = self.planner, self.env_config
+        scene = self.contexts[self.context_of[job]].scene
+        centre = self.centres[self.group[job]]
+        size = self.nodes.size
+        info = {"model_path": str(planner.model_path), "observation": env.observation,
+                "action_mode": env.action_mode, "samples": self.config.samples,
+                "temperature": self.config.temperature, "time_limit": self.config.time_limit,
+                "anytime": self.config.anytime, "batch_size": len(self.jobs), "rounds": int(self.rounds[job]),
+                "tree_nodes": int(np.count_nonzero(self.nodes.job[:size] == job)),
+                "reached_leaves": len(self.reached[job]), "first_solution_time":
+                None if math.isnan(self.first_solution[job]) else float(self.first_solution[job]),
+                "fallback_used": False, **self.counts}
+        if planner.config_note:
+            info["note"] = planner.config_note
+        fallback = self.fallback[job]
+        if fallback is not None:
+            info.update(fallback.info, fallback_used=True, first_solution_time=float(self.spent[job]))
+            plan = finish_plan(scene, dataclasses.replace(fallback, info=info), needle_radius=env.needle_radius,
+                               max_insertion=env.max_insertion)
+        else:
+            candidates = [self.proposals[job]] + [self._candidate(leaf) for leaf in self.reached[job]]
+            plan = planner._choose(scene, candidates, centre, float(self.spent[job]), info)
+        return _claim_clearance(scene, plan)
+
+
+def _claim_clearance(scene: "Scene", plan: Plan) -> Plan:
+    """``plan`` with ``info["min_clearance_mm"]`` set to :func:`needlesim.distance.path_clearance`
+    of its dense points (the benchmark's measure) when it reached the target, else absent."""
+    info = dict(plan.info)
+    info.pop("min_clearance_mm", None)  # the fallback's grid estimate is no claim
+    if plan.reached_target:
+        info["min_clearance_mm"] = float(path_clearance(scene, plan.dense_points()).min_distance)
+    return dataclasses.replace(plan, info=info)
