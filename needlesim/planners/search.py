@@ -59,7 +59,7 @@ from needlesim.plan import Plan
 from needlesim.planners.base import finish_plan
 from needlesim.planners.critic import NumpyCritic
 from needlesim.planners.policy import PolicyConfig, PolicyPlanner
-from needlesim.planners.rollout import rollout
+from needlesim.planners.rollout import record_plan, rollout
 from needlesim.planners.sampling import SamplingConfig, _Search
 from needlesim.env.clearance import GridClearance
 
@@ -223,7 +223,12 @@ class _BatchSearch:
         self.spent = np.zeros(n)              # s of search charged to each job
         self.first_solution = np.full(n, math.nan)
         self.rounds = np.zeros(n, dtype=np.int64)
-        self.reached: list[list[int]] = [[] for _ in range(n)]  # goal leaves per job
+        self.reached: list[list[int]] = [[] for _ in range(n)]  # goal leaves not yet validated, per job
+        self.best: list[Plan | None] = [None] * n  # the validated solution of each job
+        self.best_clearance = np.full(n, -np.inf)
+        self.solved_at = np.full(n, math.nan)  # the job's spent time when its best was found
+        self.leaves = np.zeros(n, dtype=np.int64)
+        self.rejected = np.zeros(n, dtype=np.int64)
         self.proposals: list[dict[str, Any]] = []  # each job's deterministic rollout record
         self.fallback: list[Plan | None] = [None] * n
         self.counts = {"rollouts": 0, "branched_nodes": 0, "dead_ends": 0}
@@ -273,6 +278,7 @@ class _BatchSearch:
                           expansions=np.zeros(count, dtype=np.int64), open=is_open)
         if termination == _REACHED:
             self.reached[job].append(int(added[-1]))
+            self.leaves[job] += 1
 
     def _charge(self, jobs: np.ndarray, seconds: float) -> None:
         """Share ``seconds`` among ``jobs`` (one entry per rollout, so in proportion to them)."""
@@ -299,17 +305,43 @@ class _BatchSearch:
         self._fall_back()
 
     def _mark_solved(self) -> None:
+        """Validate the new goal leaves of each job, clearest first, until one that beats the
+        job's best passes (the environment ends an episode when the tip enters the sphere,
+        even if the rest of that step touches an obstacle: the validator does not accept
+        such a plan). A rejected candidate's validation is search time and charged to its
+        job; the accepted one's is not (as no planner's final validation is)."""
+        env = self.env_config
         for job, leaves in enumerate(self.reached):
-            if leaves and math.isnan(self.first_solution[job]):
-                self.first_solution[job] = self.spent[job]
+            if not leaves:
+                continue
+            self.reached[job] = []
+            scene = self.contexts[self.context_of[job]].scene
+            centre = self.centres[self.group[job]]
+            for leaf in sorted(leaves, key=lambda node: -self.nodes.clearance[node]):
+                if self.nodes.clearance[leaf] <= self.best_clearance[job]:
+                    break
+                began = time.perf_counter()
+                plan = finish_plan(scene, record_plan(self._candidate(leaf), centre, env, self.planner.name, 0.0, {}),
+                                   needle_radius=env.needle_radius, max_insertion=env.max_insertion)
+                if plan.reached_target:
+                    self.best[job], self.best_clearance[job] = plan, self.nodes.clearance[leaf]
+                    self.solved_at[job] = self.spent[job]
+                    if math.isnan(self.first_solution[job]):
+                        self.first_solution[job] = self.spent[job]
+                    break
+                self.rejected[job] += 1
+                self.spent[job] += time.perf_counter() - began
+
+    def _solved(self) -> np.ndarray:
+        return np.array([plan is not None for plan in self.best], dtype=bool)
 
     def _solved_groups(self) -> set[int]:
-        return {int(self.group[job]) for job, leaves in enumerate(self.reached) if leaves}
+        return {int(g) for g in self.group[self._solved()]}
 
     def _active(self) -> np.ndarray:
         """(J,) bool: jobs that take part in the next branching round."""
         config = self.config
-        solved = np.array([bool(leaves) for leaves in self.reached])
+        solved = self._solved()
         budget = np.where(solved, config.time_limit, config.policy_fraction * config.time_limit)
         active = (self.spent < budget) & (self.rounds < config.max_rounds)
         if not config.anytime:
@@ -396,8 +428,8 @@ class _BatchSearch:
         if config.fallback == "none":
             return
         solved_groups = self._solved_groups()
-        for job, leaves in enumerate(self.reached):
-            if leaves or (config.fallback == "group" and int(self.group[job]) in solved_groups):
+        for job, best in enumerate(self.best):
+            if best is not None or (config.fallback == "group" and int(self.group[job]) in solved_groups):
                 continue
             remaining = config.time_limit - self.spent[job]
             if remaining <= 0:
@@ -454,7 +486,8 @@ class _BatchSearch:
                 "temperature": self.config.temperature, "time_limit": self.config.time_limit,
                 "anytime": self.config.anytime, "batch_size": len(self.jobs), "rounds": int(self.rounds[job]),
                 "tree_nodes": int(np.count_nonzero(self.nodes.job[:size] == job)),
-                "reached_leaves": len(self.reached[job]), "first_solution_time":
+                "reached_leaves": int(self.leaves[job]), "rejected_leaves": int(self.rejected[job]),
+                "first_solution_time":
                 None if math.isnan(self.first_solution[job]) else float(self.first_solution[job]),
                 "fallback_used": False, **self.counts}
         if planner.config_note:
@@ -464,9 +497,14 @@ class _BatchSearch:
             info.update(fallback.info, fallback_used=True, first_solution_time=float(self.spent[job]))
             plan = finish_plan(scene, dataclasses.replace(fallback, info=info), needle_radius=env.needle_radius,
                                max_insertion=env.max_insertion)
-        else:
-            candidates = [self.proposals[job]] + [self._candidate(leaf) for leaf in self.reached[job]]
-            plan = planner._choose(scene, candidates, centre, float(self.spent[job]), info)
+        elif self.best[job] is not None:
+            best = self.best[job]
+            seconds = float(self.spent[job] if self.config.anytime else self.solved_at[job])
+            plan = dataclasses.replace(best, computation_time=seconds, info={**info, **best.info})
+        else:  # the deterministic proposal's failure
+            proposal = record_plan(self.proposals[job], centre, env, planner.name, float(self.spent[job]), info)
+            plan = finish_plan(scene, proposal, needle_radius=env.needle_radius, max_insertion=env.max_insertion,
+                               status=None if proposal.reached_target else proposal.status)
         return _claim_clearance(scene, plan)
 
 
