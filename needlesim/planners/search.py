@@ -54,7 +54,7 @@ from typing import TYPE_CHECKING, Any, Sequence
 import numpy as np
 
 from needlesim.distance import path_clearance
-from needlesim.kinematics import INSERTION_QUATERNION, Pose
+from needlesim.kinematics import Pose
 from needlesim.plan import Plan
 from needlesim.planners.base import finish_plan
 from needlesim.planners.critic import NumpyCritic
@@ -164,10 +164,12 @@ class _Nodes:
             nodes.append(int(self.parent[nodes[-1]]))
         return nodes[::-1]
 
-    def state(self, nodes: np.ndarray, step_length: float) -> dict[str, np.ndarray]:
-        """The batched environment's mid-episode state of ``nodes`` (NeedleBatch.place)."""
+    def state(self, nodes: np.ndarray, roots: np.ndarray, step_length: float) -> dict[str, np.ndarray]:
+        """The batched environment's mid-episode state of ``nodes`` (``NeedleBatch.place``),
+        their episodes started at ``roots`` (node indices, one per node)."""
         return {"quaternion": self.quaternion[nodes], "bevel": self.bevel[nodes],
-                "depth": self.steps[nodes] * step_length, "last_action": self.last_action[nodes]}
+                "depth": self.steps[nodes] * step_length, "last_action": self.last_action[nodes],
+                "start_position": self.position[roots], "start_quaternion": self.quaternion[roots]}
 
 
 class PolicySearchPlanner(PolicyPlanner):
@@ -232,8 +234,9 @@ class _BatchSearch:
         self.proposals: list[dict[str, Any]] = []  # each job's deterministic rollout record
         self.fallback: list[Plan | None] = [None] * n
         self.counts = {"rollouts": 0, "branched_nodes": 0, "dead_ends": 0}
-        roots = self.nodes.add(job=np.arange(n), parent=np.full(n, -1), position=np.stack([j[2] for j in jobs]),
-                               quaternion=np.tile(np.asarray(INSERTION_QUATERNION, dtype=np.float64), (n, 1)), bevel=np.zeros(n),
+        poses = np.stack([np.asarray(j[2], dtype=np.float64) for j in jobs])  # (J, 7) start poses
+        roots = self.nodes.add(job=np.arange(n), parent=np.full(n, -1), position=poses[:, :3],
+                               quaternion=poses[:, 3:], bevel=np.zeros(n),
                                steps=np.zeros(n, dtype=np.int64), last_action=np.zeros(n), roll=np.zeros(n),
                                clearance=np.full(n, np.inf), value=np.full(n, np.nan),
                                expansions=np.zeros(n, dtype=np.int64), open=np.ones(n, dtype=bool))
@@ -247,13 +250,16 @@ class _BatchSearch:
         nodes, config = self.nodes, self.env_config
         records, elapsed = rollout(self.contexts, self.context_of[nodes.job[starts]], nodes.position[starts], config,
                                    self.actor, self.bank, explore=explore, rng=self.rng,
-                                   state=nodes.state(starts, config.step_length), first_actions=first_actions)
+                                   state=self._state(starts), first_actions=first_actions)
         began = time.perf_counter()
         self.counts["rollouts"] += len(records)
         for start, record in zip(starts, records):
             self._add_record(int(start), record)
         self._charge(nodes.job[starts], elapsed + time.perf_counter() - began)
         return records
+
+    def _state(self, node_ids: np.ndarray) -> dict[str, np.ndarray]:
+        return self.nodes.state(node_ids, self.roots[self.nodes.job[node_ids]], self.env_config.step_length)
 
     def _add_record(self, start: int, record: dict[str, Any]) -> None:
         """The states of one rollout from node ``start`` as a chain of nodes (up to the last
@@ -365,7 +371,7 @@ class _BatchSearch:
         nodes, config = self.nodes, self.env_config
         batch = NeedleBatch(self.contexts, config, len(node_ids), exact_fractions=False, bank=self.bank)
         batch.place(np.arange(len(node_ids)), self.context_of[nodes.job[node_ids]], nodes.position[node_ids],
-                    nodes.state(node_ids, config.step_length))
+                    state=self._state(node_ids))
         return batch.observe()
 
     def _select(self, active: np.ndarray) -> np.ndarray:
