@@ -38,6 +38,8 @@ from pathlib import Path
 from typing import Any
 from dataclasses import asdict
 from needlesim import __version__
+from needlesim.commandline import bounded_int
+from needlesim.limits import MAX_CANDIDATES, MAX_STARTS_PER_SCENE, check_memory
 import numpy
 
 log = logging.getLogger(__name__)
@@ -45,6 +47,9 @@ log = logging.getLogger(__name__)
 DEFAULT_PLANNERS = ("rrt", "ddpg", "sac", "ppo", "straight")
 DEFAULT_SEED = 2023
 QUICK = {"scenes": "test:2", "starts_per_scene": 2, "rrt_time_limit": 2.0}
+BYTES_PER_PLAN = 16_384
+"""Generous memory estimate per planned problem (its task, row and problem objects), checked
+against the available memory before the starts are drawn."""
 PROTOCOLS = ("paper", "open", "entry")
 
 
@@ -67,8 +72,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--scenes", nargs="+", default=None, metavar="SCENES",
                         help="'test' (default: the cohort's 68 test scenes), 'train', 'test:N' (its first N), "
                              "or scene files / folders of .npz scenes")
-    parser.add_argument("--starts-per-scene", type=int, default=None, metavar="N",
-                        help="start points per scene, the same for every planner (default 10, paper)")
+    parser.add_argument("--starts-per-scene", type=bounded_int(1, MAX_STARTS_PER_SCENE), default=None, metavar="N",
+                        help=f"start points per scene, the same for every planner, 1-{MAX_STARTS_PER_SCENE:,} "
+                             "(default 10, paper)")
     parser.add_argument("--rrt-time-limit", type=float, default=None, metavar="S",
                         help="time limit per plan of the OMPL planners, s (default: OMPLConfig's)")
     parser.add_argument("--planner-option", action="append", default=[], metavar="NAME.KEY=VALUE",
@@ -94,15 +100,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="paper: fixed starts (section IV, default); open: fixed starts the solvability oracle "
                              "does not prove unsolvable (default with --quick); entry: every planner searches the "
                              "entry region of each scene and returns its best plan")
-    parser.add_argument("--open-candidates", type=int, default=None, metavar="N",
-                        help="--protocol open: candidate starts looked at per scene before it counts as short "
-                             "(default 2000)")
+    parser.add_argument("--open-candidates", type=bounded_int(1, MAX_CANDIDATES), default=None, metavar="N",
+                        help=f"--protocol open: candidate starts looked at per scene before it counts as short, "
+                             f"1-{MAX_CANDIDATES:,} (default 2000)")
     parser.add_argument("--entry-region", default="paper", metavar="paper|tumor-side|x0,x1,y0,y1",
                         help="--protocol entry: the entry region (default: the paper's)")
     parser.add_argument("--entry-cone", type=float, default=0.0, metavar="DEG",
                         help="--protocol entry: cone of insertion directions around inferior, degrees (default 0)")
-    parser.add_argument("--candidates", type=int, default=64, metavar="K",
-                        help="--protocol entry: candidate entries per scene (default 64)")
+    parser.add_argument("--candidates", type=bounded_int(1, MAX_CANDIDATES), default=64, metavar="K",
+                        help=f"--protocol entry: candidate entries per scene, 1-{MAX_CANDIDATES:,} (default 64)")
     parser.set_defaults(func=run_evaluate)
 
 
@@ -289,7 +295,23 @@ def _provenance_lines(out: Path) -> tuple[str, ...]:
 
 def run_evaluate(args: argparse.Namespace) -> int:
     """Handler of ``needlesim evaluate``; returns the exit code."""
+    # lazy: keeps `needlesim --help` fast
+    from needlesim.atomic import check_output_dir, exclusive_folder
 
+    out = check_output_dir(args.out, "--out")
+    if args.workers is not None and args.workers < 0:
+        raise ValueError(f"--workers must be >= 0, got {args.workers}")
+    if args.open_candidates is not None and protocol_of(args) != "open":
+        raise ValueError("--open-candidates applies only to --protocol open")
+    results_file = "entry.csv" if protocol_of(args) == "entry" else "plans.csv"
+    if args.report_only and not (out / results_file).is_file():
+        raise ValueError(f"--report-only: {out} holds no {results_file} to report on")
+    with exclusive_folder(out, "--out"):  # a second evaluation into the same folder is refused
+        return _evaluate_into(args, out)
+
+
+def _evaluate_into(args: argparse.Namespace, out: Path) -> int:
+    """:func:`run_evaluate` once it holds the output folder."""
     # lazy: keeps `needlesim --help` fast (loads FCL, trimesh, scipy, pandas)
     from needlesim.evaluation.oracle import load_or_compute_verdicts, read_verdicts
     from needlesim.evaluation.problems import load_or_draw_starts, problems_from_starts
@@ -297,19 +319,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
     from needlesim.evaluation.report import ReportConfig, write_outputs
     from needlesim.evaluation.runner import ResultStore, RunConfig, default_workers, make_tasks, run_tasks
 
-    # lazy: keeps `needlesim --help` fast
-    from needlesim.atomic import check_output_dir
-
-    out = check_output_dir(args.out, "--out")
-    if args.workers is not None and args.workers < 0:
-        raise ValueError(f"--workers must be >= 0, got {args.workers}")
     protocol = protocol_of(args)
     entry_protocol = protocol == "entry"
-    if args.open_candidates is not None and protocol != "open":
-        raise ValueError("--open-candidates applies only to --protocol open")
-    results_file = "entry.csv" if entry_protocol else "plans.csv"
-    if args.report_only and not (out / results_file).is_file():
-        raise ValueError(f"--report-only: {out} holds no {results_file} to report on")
     info = provenance(args, command_line(args))
     names = list(args.planners or DEFAULT_PLANNERS)
     if entry_protocol:
@@ -325,6 +336,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
         specs = planner_specs(names, rrt_time_limit=limit, seed=args.seed, options=args.planner_option)
         specs = _buildable(specs, explicit=args.planners is not None)
         paths = scene_paths(scenes)
+        check_memory(BYTES_PER_PLAN * len(specs) * len(paths) * starts_n,
+                     f"{len(specs)} planner(s) x {len(paths)} scene(s) x {starts_n:,} start(s)")
         extra: dict[str, Any] = {}
         if protocol == "open":
             screening = _open_screening(args, out, paths, starts_n)
