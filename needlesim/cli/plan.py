@@ -25,6 +25,7 @@ from needlesim.planners.base import (
     PLANNER_NAMES,
     POLICY_PLANNERS,
     SAMPLING_ALGORITHMS,
+    SEARCH_POLICY_PLANNERS,
     no_plan,
     resolve_start,
     resolve_target,
@@ -33,7 +34,7 @@ from needlesim.planners.base import (
 from needlesim.reachability import cached_solvability
 from needlesim.task import PAPER_TASK
 
-_SEARCH_ALGORITHMS = OMPL_ALGORITHMS + SAMPLING_ALGORITHMS
+_SEARCH_ALGORITHMS = OMPL_ALGORITHMS + SAMPLING_ALGORITHMS + SEARCH_POLICY_PLANNERS
 
 log = logging.getLogger(__name__)
 

@@ -106,10 +106,15 @@ class NeedleBatch:
 
     # ------------------------------------------------------------------ state
     def place(self, rows: np.ndarray | Sequence[int], scenes: np.ndarray | Sequence[int], starts: np.ndarray,
-              quaternions: np.ndarray | None = None) -> None:
+              quaternions: np.ndarray | None = None, state: dict[str, np.ndarray] | None = None) -> None:
         """Start needles ``rows`` on ``scenes`` at ``starts`` (M, 3) mm in the insertion frame,
         or in ``quaternions`` (M, 4) (unit, scalar-last: tilted starts, observed in their start
-        frame as the single environment's ``options["orientation"]``)."""
+        frame as the single environment's ``options["orientation"]``). With ``state`` the
+        needles continue an episode from its middle (the policy-guided search continues
+        episodes from its tree's nodes): ``starts`` are then the current tips and ``state``
+        holds ``"quaternion"`` (M, 4), ``"bevel"`` (M,) rad, ``"depth"`` (M,) mm,
+        ``"last_action"`` (M,) and the episode's start frame ``"start_position"`` (M, 3),
+        ``"start_quaternion"`` (M, 4)."""
         rows = np.asarray(rows, dtype=np.int64)
         self.scene[rows] = scenes
         self.position[rows] = starts
@@ -119,6 +124,9 @@ class NeedleBatch:
         self.bevel[rows] = 0.0
         self.depth[rows] = 0.0
         self.last_action[rows] = 0.0
+        if state is not None:
+            for name in ("quaternion", "bevel", "depth", "last_action", "start_position", "start_quaternion"):
+                getattr(self, name)[rows] = state[name]
         self.tumor_paid[rows] = False
         self.termination[rows] = 0
         self._tip_clearance = None
