@@ -43,6 +43,7 @@ __all__ = [
     "POLICY_ALGORITHMS",
     "POLICY_PLANNERS",
     "SAMPLED_POLICY_PLANNERS",
+    "SEARCH_POLICY_PLANNERS",
     "DEFAULT_POLICY_SAMPLES",
     "DEFAULT_POLICY_TEMPERATURE",
     "OMPL_ALGORITHMS",
@@ -81,7 +82,11 @@ DEFAULT_POLICY_TEMPERATURE = {"sac": 3.0, "ppo": 4.0, "ddpg": 3.0}
 """``PolicyConfig.temperature`` of the ``<algo>-sampled`` planners, chosen on the cohort's
 train split for the shipped models (benchmarks/results/policy_sampling.md)."""
 
-POLICY_PLANNERS = POLICY_ALGORITHMS + SAMPLED_POLICY_PLANNERS
+SEARCH_POLICY_PLANNERS = tuple(f"{algo}-search" for algo in POLICY_ALGORITHMS)
+"""Policy-guided search (:mod:`needlesim.planners.search`): the policy's rollouts as proposals,
+its critic ranking the nodes to branch from, fastrrt as the fallback (not in the paper)."""
+
+POLICY_PLANNERS = POLICY_ALGORITHMS + SAMPLED_POLICY_PLANNERS + SEARCH_POLICY_PLANNERS
 """Every planner name that rolls out a trained policy."""
 
 SAMPLING_ALGORITHMS = ("fastrrt", "aorrt")
@@ -277,7 +282,8 @@ def finish_plan(
     failed validation gets the failure as its status (``"collision"``, ``"out_of_bounds"``,
     ``"max_depth"``); ``info["validation"]`` holds the result. ``status`` (optional) is the
     planner's own status for a plan that did not reach the target. ``entry_exemption``
-    (mm) is passed to the validator.
+    (mm) is passed to the validator. A target centre inside an obstacle is flagged as
+    ``info["target_obstacle"]`` (the obstacle's name).
     """
     from needlesim.validation import validate_plan  # lazy: FCL/trimesh, see the module docstring
 
@@ -285,6 +291,10 @@ def finish_plan(
                            entry_exemption=entry_exemption)
     info = dict(plan.info)
     info["validation"] = result.to_dict()
+    if bool(scene.inside_volume(plan.target)[0]):
+        inside = scene.obstacle_at(plan.target)[0]
+        if inside is not None:
+            info["target_obstacle"] = inside  # flagged: reaching the sphere may be possible, its centre is not free
     if result.valid:
         new_status = "reached"
     elif status is not None:
