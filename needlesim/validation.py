@@ -15,6 +15,9 @@ increments through :func:`needlesim.kinematics.step` and checks, in path order:
    within that many mm of the entry point is ignored (:func:`needlesim.collision.check_step_exempt`);
 4. the whole dense arc stays inside the volume;
 5. the insertion is at most ``max_insertion`` (the task's, :class:`needlesim.task.TaskSpec`);
+   with ``tissue_model="labels"`` (or a tissue table) every step's curvature is also checked
+   against the tissue at its start (:mod:`needlesim.tissue`): equal to it for a constant
+   needle, at most it for a variable one (``plan.info["needle"] == "variable"``);
 6. the tip ends inside the target sphere (``|tip - target| <= target_radius``).
 
 The first failure along the path is the verdict; ``valid`` is True only if all six hold.
@@ -33,6 +36,7 @@ from needlesim.collision import check_step_exempt
 from needlesim.needle import check_exemption
 from needlesim.plan import Plan
 from needlesim.task import PAPER_TASK
+from needlesim.tissue import TISSUE_CLASSES, resolve_tissue_model, tissue_curvature
 
 if TYPE_CHECKING:
     from needlesim.scene import Scene
@@ -143,6 +147,7 @@ def validate_plan(
     target: Any = None,
     target_radius: float | None = None,
     entry_exemption: float = PAPER_TASK.entry_exemption,
+    tissue_model: Any = "uniform",
 ) -> ValidationResult:
     """Re-check ``plan`` in ``scene`` from scratch (see the module docstring).
 
@@ -156,6 +161,8 @@ def validate_plan(
         target_radius: target sphere radius in mm instead of ``plan.target_radius``.
         entry_exemption: obstacle contact within this many mm of the entry point (the
             plan's first position) is ignored (0: the paper's rule).
+        tissue_model: ``"uniform"`` (the paper), ``"labels"`` or a tissue table: the curvature
+            each step must have where it starts (:func:`needlesim.tissue.resolve_tissue_model`).
 
     Raises:
         ValueError: for a negative or non-finite ``needle_radius``/``max_insertion``/
@@ -204,6 +211,22 @@ def validate_plan(
             f"step {k}: curvature {kappas[k]:.6g} /mm exceeds the needle's maximum kappa {plan.kappa:g} /mm",
             k,
         )
+
+    table = resolve_tissue_model(tissue_model, plan.kappa)
+    if table is not None and n:
+        expected = tissue_curvature(scene, table, plan.positions[:-1])
+        variable = plan.info.get("needle") == "variable"
+        off = kappas > expected * (1.0 + 1e-9) + 1e-15 if variable else np.abs(kappas - expected) > 1e-9 * expected + 1e-15
+        wrong = np.nonzero(off)[0]
+        if wrong.size:
+            k = int(wrong[0])
+            name = TISSUE_CLASSES[int(np.argmin(np.abs(table.values - expected[k])))]
+            return verdict(
+                "kinematics",
+                f"step {k}: curvature {kappas[k]:.6g} /mm does not fit the tissue at its start ({name}: "
+                f"{expected[k]:.6g} /mm, tissue model 'labels')",
+                k,
+            )
 
     bad = np.nonzero((position_error > POSITION_TOLERANCE) | (quaternion_error > ANGLE_TOLERANCE))[0]
     if bad.size:

@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from needlesim.labels import SAFE, TUMOR, VENTRICLE, VESSEL
+from needlesim.tissue import tissue_masks
 
 
 def compose_labels(ventricles: np.ndarray, vessels: np.ndarray, tumor: np.ndarray) -> np.ndarray:
@@ -40,6 +41,9 @@ class LabelVolume:
         brain: bool mask of the brain (same shape).
         landmarks: ``"brainstem_centroid"`` and ``"tumor_centroid"`` in scene-frame mm.
         metadata: JSON-able provenance: source files, parameters, placement record.
+        tissue: uint8 tissue-class volume (same shape; ids of :data:`needlesim.tissue.TISSUE_CLASSES`,
+            from the segmentation), kept in the scene as the ``"tissue_<class>"`` masks; None
+            leaves them out (a scene without tissue classes, as before they were kept).
     """
 
     labels: np.ndarray
@@ -47,6 +51,7 @@ class LabelVolume:
     brain: np.ndarray
     landmarks: dict[str, tuple[float, float, float]]
     metadata: dict[str, Any] = field(default_factory=dict)
+    tissue: np.ndarray | None = None
 
     def to_scene(self) -> Any:
         """Build the collision scene (meshes) with the core's ``Scene.from_labels``."""
@@ -57,7 +62,7 @@ class LabelVolume:
             self.labels,
             affine=self.affine,
             landmarks={k: np.asarray(v, dtype=np.float64) for k, v in self.landmarks.items()},
-            masks={"brain": self.brain},
+            masks={"brain": self.brain, **({} if self.tissue is None else tissue_masks(self.tissue))},
             metadata=self.metadata,
         )
 

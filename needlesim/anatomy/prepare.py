@@ -21,6 +21,7 @@ from needlesim.anatomy.tumor import (
 from needlesim.anatomy.vessels import VesselConfig, segment_vessels
 from needlesim.atomic import atomic_write_text
 from needlesim.labels import TUMOR
+from needlesim.tissue import tissue_classes
 
 INDEX_FORMAT = "needlesim.prepared/1"
 IXI_NAME = re.compile(r"^(IXI\d{3}-[A-Za-z]+-\d{4})-(T1|T2|PD|MRA|DTI)(?:-\d+)?\.(?:nii\.gz|nii|mgz)$")
@@ -130,7 +131,7 @@ def prepare_subject(
         "brainstem_centroid_voxel": [float(v) for v in seg.brainstem_centroid_voxel],
         "label_counts": {str(k): int(v) for k, v in enumerate(np.bincount(labels.ravel(), minlength=4))},
     }
-    return LabelVolume(labels, t1_affine, seg.brain, landmarks, metadata)
+    return LabelVolume(labels, t1_affine, seg.brain, landmarks, metadata, tissue_classes(aseg, labels))
 
 
 def find_segmentation(fastsurfer_dir: Path, subject: str, t1: Path) -> Path | None:

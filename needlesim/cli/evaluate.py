@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 from dataclasses import asdict
 from needlesim import __version__
+from needlesim.cli.evaluate_noisy import add_noisy_arguments, run_noisy
 import numpy
 
 log = logging.getLogger(__name__)
@@ -75,7 +76,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", required=True, help="results folder")
     parser.add_argument("--no-save-plans", action="store_true", help="do not write each plan as JSON")
     parser.add_argument("--report-only", action="store_true", help="only rebuild the outputs from plans.csv")
-    parser.add_argument("--protocol", default="paper", choices=("paper", "entry"),
+    parser.add_argument("--protocol", default="paper", choices=("paper", "entry", "noisy"),
                         help="paper: fixed starts (section IV, default); entry: every planner searches the entry "
                              "region of each scene and returns its best plan")
     parser.add_argument("--entry-region", default="paper", metavar="paper|tumor-side|x0,x1,y0,y1",
@@ -84,6 +85,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="--protocol entry: cone of insertion directions around inferior, degrees (default 0)")
     parser.add_argument("--candidates", type=int, default=64, metavar="K",
                         help="--protocol entry: candidate entries per scene (default 64)")
+    add_noisy_arguments(parser)
     parser.set_defaults(func=run_evaluate)
 
 
@@ -278,6 +280,10 @@ def run_evaluate(args: argparse.Namespace) -> int:
     out = check_output_dir(args.out, "--out")
     if args.workers is not None and args.workers < 0:
         raise ValueError(f"--workers must be >= 0, got {args.workers}")
+    if getattr(args, "protocol", "paper") == "noisy":  # issue 25: needlesim.cli.evaluate_noisy
+        if args.report_only and not (out / "noisy.csv").is_file():
+            raise ValueError(f"--report-only: {out} holds no noisy.csv to report on")
+        return run_noisy(args, out, provenance(args, command_line(args)), _append_run)
     entry_protocol = getattr(args, "protocol", "paper") == "entry"
     results_file = "entry.csv" if entry_protocol else "plans.csv"
     if args.report_only and not (out / results_file).is_file():

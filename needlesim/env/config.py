@@ -14,7 +14,9 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 from needlesim.env.observations import resolve_features
+from needlesim.noise import ExecutionNoise, resolve_noise
 from needlesim.task import CURVATURE_MODELS, PAPER_TASK, TaskSpec, check_number, max_steps
+from needlesim.tissue import TissueTable, resolve_tissue_model
 
 __all__ = [
     "ACTION_MODES",
@@ -129,6 +131,17 @@ class EnvConfig:
         probe_scale: clearance in mm that maps to 1 in the probe features (clipped to
             [-1, 1]; needlesim extension).
         render_width, render_height: frame size in pixels for ``render_mode="rgb_array"``.
+        tissue_model: ``"uniform"`` (default, the paper: every step bends at ``kappa``),
+            ``"labels"`` (needlesim extension: each step bends at the curvature of the tissue
+            class at the tip, :data:`needlesim.tissue.DEFAULT_TISSUE_TABLE`; ``kappa`` is then
+            the needle's largest curvature 1/R_min) or a table ``{class: curvature mm^-1}``
+            (every class of :data:`needlesim.tissue.TISSUE_CLASSES`, each in (0, kappa]).
+            Held as a :class:`~needlesim.tissue.TissueTable` when a table is given.
+        execution_noise: ``"none"`` (default: the exact model), ``"default"`` (the preset
+            :data:`needlesim.noise.DEFAULT_NOISE`) or a mapping of
+            :class:`~needlesim.noise.ExecutionNoise` parameters (held as one): the true needle
+            bends, rolls and inserts with seeded errors and the observation is built from the
+            tracked (noisy) tip pose (:mod:`needlesim.noise`).
     """
 
     observation: str | tuple[str, ...] = "paper"
@@ -151,8 +164,18 @@ class EnvConfig:
     probe_scale: float = 20.0
     render_width: int = 640
     render_height: int = 480
+    tissue_model: str | TissueTable = "uniform"
+    execution_noise: str | ExecutionNoise = "none"
 
     def __post_init__(self) -> None:
+        if not isinstance(self.tissue_model, str) or self.tissue_model not in ("uniform", "labels"):
+            object.__setattr__(self, "tissue_model", resolve_tissue_model(self.tissue_model, self.kappa))
+        else:
+            resolve_tissue_model(self.tissue_model, self.kappa)  # "labels": the default table fits kappa
+        if not isinstance(self.execution_noise, str):
+            object.__setattr__(self, "execution_noise", resolve_noise(self.execution_noise))
+        else:
+            resolve_noise(self.execution_noise)  # raises on an unknown preset
         if self.action_mode not in ACTION_MODES:
             raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {self.action_mode!r}")
         if self.start_side not in START_SIDES:
@@ -197,6 +220,17 @@ class EnvConfig:
             step_length=self.step_length, kappa=self.kappa, curvature_model=self.curvature_model,
             max_insertion=self.max_insertion, target_radius=self.target_radius, needle_radius=self.needle_radius,
         )
+
+    @property
+    def tissue(self) -> TissueTable | None:
+        """The tissue curvature table (None for ``tissue_model="uniform"``)."""
+        return resolve_tissue_model(self.tissue_model, self.kappa)
+
+    @property
+    def noise(self) -> ExecutionNoise | None:
+        """The execution noise, None when every parameter is 0 (``"none"``)."""
+        noise = resolve_noise(self.execution_noise)
+        return noise if noise.active else None
 
     @property
     def max_steps(self) -> int:

@@ -35,12 +35,13 @@ from needlesim.env.rewards import (
     rolled_frame,
 )
 from needlesim.env.scene_sources import SCENE_CACHE_SIZE, SceneSource, load_scene, resolve_sources
-from needlesim.kinematics import INSERTION_QUATERNION, Pose, wrap_angle_scalar
+from needlesim.kinematics import INSERTION_QUATERNION, Pose, arc_points, wrap_angle_scalar
 from needlesim.labels import TUMOR
 from needlesim.plan import Plan
 from needlesim.reachability import reachable_mask
 from needlesim.scene import Scene
 from needlesim.reachability import solvability
+from needlesim.tissue import tissue_curvature, tissue_volume
 
 __all__ = ["NeedleSteeringEnv", "GoalNeedleSteeringEnv"]
 
@@ -51,7 +52,7 @@ _STATUS = {
     "out_of_bounds": "out_of_bounds",
     "max_depth": "max_depth",
 }
-_RESET_OPTIONS = ("scene", "start")
+_RESET_OPTIONS = ("scene", "start", "noise_seed")
 _REACHABLE_CANDIDATES = 64
 _INSERTION_DIRECTION = (0.0, 0.0, -1.0)  # tip_direction of INSERTION_QUATERNION
 
@@ -149,6 +150,12 @@ class NeedleSteeringEnv(gym.Env):
         self.render_mode = render_mode
         self.sources: list[SceneSource] = resolve_sources(scenes)
         self._variable = config.curvature_model == "variable"
+        self._tissue = config.tissue  # None: uniform curvature (the paper)
+        self._noise = config.noise  # None: the exact model (the paper)
+        self._noise_rng: np.random.Generator | None = None
+        self._noise_state: Any = None
+        self._tracked: tuple[np.ndarray, np.ndarray] | None = None  # observed (position, quaternion)
+        self._lengths: list[float] = []
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2 if self._variable else 1,), dtype=np.float32)
         _, _, low, high = observation_layout(config)
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
@@ -195,6 +202,8 @@ class NeedleSteeringEnv(gym.Env):
         scene = self.get_scene(index)
         if "target" not in scene.landmarks:
             raise ValueError(f"scene {index} ({self.sources[index]}) has no 'target' landmark (and no tumor)")
+        if self._tissue is not None:
+            tissue_volume(scene)  # tissue_model "labels": a clear error now for a scene without classes
         clearance = clearance_grids(scene)
         target = np.array(scene.landmarks["target"], dtype=np.float64)
         context = _SceneContext(
@@ -296,7 +305,9 @@ class NeedleSteeringEnv(gym.Env):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Start an episode. ``options``: ``"scene"`` (int index into the cohort) and/or
-        ``"start"`` ((3,) mm start point) pin what is otherwise drawn from ``np_random``."""
+        ``"start"`` ((3,) mm start point) pin what is otherwise drawn from ``np_random``;
+        with execution noise, ``"noise_seed"`` (int >= 0) seeds the episode's noise (default:
+        drawn from ``np_random`` after the start, so ``reset(seed=s)`` fixes it too)."""
         super().reset(seed=seed)
         options = dict(options or {})
         unknown = sorted(set(options) - set(_RESET_OPTIONS))
@@ -326,8 +337,13 @@ class NeedleSteeringEnv(gym.Env):
         self._actions = []
         self._rolls = []
         self._curvatures = []
+        self._lengths = []
         self._episode_reward = 0.0
         self._started = time.perf_counter()
+        if self._noise is not None:
+            self._start_noise(options.get("noise_seed"))
+        elif options.get("noise_seed") is not None:
+            raise ValueError("options['noise_seed'] needs execution noise (config.execution_noise is 'none')")
         clearance = context.clearance.at(self.pose.position)
         info = self._info(
             dict.fromkeys(("distance", "out_of_bounds", "obstacle", "tumor", "target"), 0.0),
@@ -335,7 +351,56 @@ class NeedleSteeringEnv(gym.Env):
         )
         info["scene_index"] = index
         info["start"] = self.pose.position.copy()
+        if self._tracked is not None:
+            info["tracked_pose"] = np.concatenate(self._tracked)
         return self._observe(), info
+
+    def _start_noise(self, seed: Any) -> None:
+        """Seed this episode's noise generator, draw the insertion's curvature scale and
+        the first tracked pose."""
+        if seed is None:
+            seed = int(self.np_random.integers(2**63))
+        elif isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ValueError(f"options['noise_seed'] must be an int >= 0, got {seed!r}")
+        self._noise_rng = np.random.default_rng(int(seed))
+        self._noise_state = self._noise.start(self._noise_rng, 1)
+        self._track()
+
+    def _track(self) -> None:
+        """Read the tip pose through the tracker (noisy when the noise tracks)."""
+        if not self._noise.tracks:
+            self._tracked = (self.pose.position.copy(), self.pose.quaternion.copy())
+            return
+        p, q = self._noise.track(self._noise_rng, self.pose.position[None, :], self.pose.quaternion[None, :])
+        self._tracked = (p[0], q[0])
+
+    @property
+    def termination(self) -> str | None:
+        """How the episode ended (``"target"``, ``"obstacle"``, ``"out_of_bounds"``,
+        ``"max_depth"``), None while it runs."""
+        return self._termination
+
+    @property
+    def insertion_depth(self) -> float:
+        """Commanded insertion so far, mm (steps x ``step_length``)."""
+        return self._depth
+
+    @property
+    def target(self) -> np.ndarray:
+        """(3,) mm target centre of the current scene."""
+        if self._context is None:
+            raise RuntimeError("call reset() before target")
+        return self._context.target.copy()
+
+    @property
+    def tracked_pose(self) -> Pose:
+        """The tip pose the controller observes: the true pose without execution noise, the
+        tracker's noisy reading of it with (what the observation is built from)."""
+        if self.pose is None:
+            raise RuntimeError("call reset() before tracked_pose")
+        if self._tracked is None:
+            return self.pose
+        return Pose(self._tracked[0], self._tracked[1] / np.linalg.norm(self._tracked[1]))
 
     def _validate_start(self, context: _SceneContext, start: Any) -> np.ndarray:
         point = np.asarray(start, dtype=np.float64)
@@ -353,6 +418,9 @@ class NeedleSteeringEnv(gym.Env):
 
     def _observe(self) -> np.ndarray:
         assert self._context is not None and self.pose is not None
+        if self._tracked is not None:
+            position, quaternion = self._tracked
+            return self._context.builder(position, quaternion, self._bevel, self._depth, self._last_action)
         return self._context.builder(
             self.pose.position, self.pose.quaternion, self._bevel, self._depth, self._last_action
         )
@@ -386,8 +454,8 @@ class NeedleSteeringEnv(gym.Env):
         x, y, z = position
         return box[0] <= x <= box[3] and box[1] <= y <= box[4] and box[2] <= z <= box[5]
 
-    def _tumor_touched(self, start: list[float], end: list[float], fraction: float) -> bool:
-        return tumor_touched(self._context, start, end, fraction, self.config.step_length)
+    def _tumor_touched(self, start: list[float], end: list[float], fraction: float, length: float) -> bool:
+        return tumor_touched(self._context, start, end, fraction, length)
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Roll as ``action`` says, insert one step; returns the Gymnasium 5-tuple.
@@ -405,14 +473,22 @@ class NeedleSteeringEnv(gym.Env):
         roll, bevel = self._roll_for(action)
         kappa = self._curvature_for(action)
         before = self.pose
+        length = config.step_length
+        if self._tissue is not None:  # the tissue at the tip sets the needle's curvature
+            kappa *= float(tissue_curvature(context.scene, self._tissue, before.position)[0]) / config.kappa
+        if self._noise is not None:  # the true needle: perturbed roll, length and curvature
+            rolls, lengths, kappas = self._noise.perturb(
+                self._noise_rng, self._noise_state, np.zeros(1, dtype=np.int64), np.array([roll]), length,
+                np.array([kappa]))
+            roll, length, kappa = float(rolls[0]), float(lengths[0]), float(kappas[0])
         after, contact = advance(
-            context.scene, before, roll, config.step_length, kappa, config.needle_radius
+            context.scene, before, roll, length, kappa, config.needle_radius
         )
         collision_fraction = contact.fraction if contact.hit else math.inf
         start, end = before.position.tolist(), after.position.tolist()
         target_fraction = arc_sphere_entry(
             start, rolled_frame(before.quaternion.tolist(), roll), context.target_tuple,
-            config.target_radius, config.step_length, kappa,
+            config.target_radius, length, kappa,
         )
         left = not self._inside(end)
         self._depth += config.step_length
@@ -421,7 +497,7 @@ class NeedleSteeringEnv(gym.Env):
         )
         tumor = False
         if context.tumor_box is not None and (config.reward.tumor_mode == "per_step" or not self._tumor_paid):
-            tumor = self._tumor_touched(start, end, min(1.0, collision_fraction, target_fraction))
+            tumor = self._tumor_touched(start, end, min(1.0, collision_fraction, target_fraction), length)
             self._tumor_paid |= tumor
         distance = math.dist(context.target_tuple, end)
         clearance = context.clearance.at(after.position)
@@ -438,10 +514,15 @@ class NeedleSteeringEnv(gym.Env):
         self._actions.append(bevel)
         self._rolls.append(roll)
         self._curvatures.append(kappa)
+        self._lengths.append(length)
         reward = float(sum(terms.values()))
         self._episode_reward += reward
         info = self._info(terms, clearance, roll, collision_fraction, left, step_start)
         info["curvature"] = kappa
+        if self._noise is not None:
+            self._track()
+            info["step_length"] = length
+            info["tracked_pose"] = np.concatenate(self._tracked)
         if contact.hit:
             info["hit_structure"] = contact.structure
         # The insertion limit is a terminal state of the task (the needle is fully inserted;
@@ -481,7 +562,8 @@ class NeedleSteeringEnv(gym.Env):
             target=self._context.target,
             step_length=self.config.step_length,
             kappa=self.config.kappa,
-            curvatures=np.asarray(self._curvatures, dtype=np.float64) if self._variable else None,
+            curvatures=(np.asarray(self._curvatures, dtype=np.float64)
+                        if self._variable or self._tissue is not None or self._noise is not None else None),
             planner=planner,
             computation_time=time.perf_counter() - self._started,
             reached_target=self._termination == "target",
@@ -492,8 +574,29 @@ class NeedleSteeringEnv(gym.Env):
                 "scene": str(source) if not isinstance(source, Scene) else None,
                 "episode_reward": self._episode_reward,
                 "action_mode": self.config.action_mode,
+                **self._noise_info(),
             },
         )
+
+    def path_points(self, points_per_step: int = 8) -> np.ndarray:
+        """(n * points_per_step + 1, 3) mm: the episode's true path so far, each step's arc
+        sampled at its true roll, length and curvature (with execution noise or the tissue
+        model these differ from the commanded ones)."""
+        if self.pose is None:
+            raise RuntimeError("call reset() before path_points()")
+        lengths = self._lengths if self._lengths else [self.config.step_length] * len(self._rolls)
+        points = [self._poses[0][:3][None, :]]
+        for pose, roll, length, kappa in zip(self._poses[:-1], self._rolls, lengths, self._curvatures):
+            points.append(arc_points(Pose.from_array(pose), roll, length, kappa, points_per_step)[1:])
+        return np.concatenate(points)
+
+    def _noise_info(self) -> dict[str, Any]:
+        """Plan info of a noisy episode: the noise and the true step lengths (such a plan's
+        poses are the true path, which the exact kinematics with these rolls do not replay
+        when the lengths differ from ``step_length``)."""
+        if self._noise is None:
+            return {}
+        return {"execution_noise": self._noise.to_dict(), "true_step_lengths": list(self._lengths)}
 
     # ------------------------------------------------------------------ rendering
     def render(self) -> np.ndarray | None:

@@ -78,6 +78,10 @@ class NeedleBatch:
         self.config = config
         self.n = int(n)
         self.exact_fractions = bool(exact_fractions)
+        if config.tissue is not None:
+            raise ValueError("the vector env supports tissue_model='uniform' only; use NeedleSteeringEnv for 'labels'")
+        self.noise = config.noise  # None: the exact model
+        self.noise_rng = np.random.default_rng(0)
         self.bank = bank if bank is not None else GridBank([c.clearance for c in self.contexts])
         self.targets = np.stack([c.target for c in self.contexts])
         self.centres = np.stack([c.builder.centre for c in self.contexts])
@@ -101,6 +105,21 @@ class NeedleBatch:
         self._all = np.arange(n)
         self._voxel_min = [float(c.scene.voxel_size.min()) for c in self.contexts]
         self._tip_clearance: np.ndarray | None = None  # grid clearance at the tips after step()
+        if self.noise is not None:
+            self.noise_state = self.noise.start(self.noise_rng, n)
+            self.tracked_position, self.tracked_quaternion = self.position.copy(), self.quaternion.copy()
+
+    def seed_noise(self, seed: int | None) -> None:
+        """Reseed the execution-noise generator (one for the whole batch)."""
+        self.noise_rng = np.random.default_rng(seed)
+
+    def _track(self, rows: np.ndarray) -> None:
+        """The tracker's readings of needles ``rows`` (noisy tip poses, what they observe)."""
+        if self.noise.tracks:
+            p, q = self.noise.track(self.noise_rng, self.position[rows], self.quaternion[rows])
+        else:
+            p, q = self.position[rows], self.quaternion[rows]
+        self.tracked_position[rows], self.tracked_quaternion[rows] = p, q
 
     # ------------------------------------------------------------------ state
     def place(self, rows: np.ndarray | Sequence[int], scenes: np.ndarray | Sequence[int], starts: np.ndarray) -> None:
@@ -117,6 +136,9 @@ class NeedleBatch:
         self._tip_clearance = None
         d = self.targets[self.scene[rows]] - self.position[rows]
         self.distance[rows] = np.sqrt(np.einsum("ij,ij->i", d, d))
+        if self.noise is not None:
+            self.noise_state.restart(self.noise, self.noise_rng, rows)
+            self._track(rows)
 
     def clearance(self, points: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """(M,) grid clearance (mm) of points (M, 3) that belong to needles ``rows``."""
@@ -124,13 +146,15 @@ class NeedleBatch:
 
     def observe(self, rows: np.ndarray | None = None) -> np.ndarray:
         """(M, D) float32 observations of needles ``rows`` (default all)."""
+        position, quaternion = ((self.position, self.quaternion) if self.noise is None
+                                else (self.tracked_position, self.tracked_quaternion))
         if rows is None:
-            scenes, tip = self.scene, self._tip_clearance
-            state = (self.position, self.quaternion, self.bevel, self.depth, self.last_action)
+            scenes, tip = self.scene, self._tip_clearance if self.noise is None else None
+            state = (position, quaternion, self.bevel, self.depth, self.last_action)
         else:
             rows = np.asarray(rows, dtype=np.int64)
             scenes, tip = self.scene[rows], None
-            state = (self.position[rows], self.quaternion[rows], self.bevel[rows], self.depth[rows],
+            state = (position[rows], quaternion[rows], self.bevel[rows], self.depth[rows],
                      self.last_action[rows])
 
         def clearance(points: np.ndarray, owner: np.ndarray) -> np.ndarray:
@@ -165,7 +189,11 @@ class NeedleBatch:
         scenes = self.scene if every else self.scene[rows]
         start_p = self.position if every else self.position[rows]
         start_q = self.quaternion if every else self.quaternion[rows]
-        end_p, end_q = step_batch_unchecked(start_p, start_q, roll, config.step_length, config.kappa)
+        length, kappa = config.step_length, config.kappa
+        if self.noise is not None:  # the true needles: perturbed rolls, lengths and curvatures
+            roll, length, kappa = self.noise.perturb(self.noise_rng, self.noise_state, rows, roll, length,
+                                                     np.full(m, kappa))
+        end_p, end_q = step_batch_unchecked(start_p, start_q, roll, length, kappa)
         # Exact target entry along the arc, in the rolled tip frame (the single env's
         # rolled_frame and arc_sphere_entry arithmetic, column-wise).
         targets = self.targets[scenes]
@@ -176,7 +204,7 @@ class NeedleBatch:
         tx = dx * (c * x0 + s * y0) + dy * (c * x1 + s * y1) + dz * (c * x2 + s * y2)
         ty = dx * (c * y0 - s * x0) + dy * (c * y1 - s * x1) + dz * (c * y2 - s * x2)
         tz = dx * z0 + dy * z1 + dz * z2
-        entry = arc_sphere_entry_local(tx, ty, tz, config.target_radius, config.step_length, config.kappa)
+        entry = arc_sphere_entry_local(tx, ty, tz, config.target_radius, length, kappa)
         # Tumor term candidates: chords whose box meets the tumor's box (sampled like the single env).
         weights = config.reward
         candidates = np.ones(m, dtype=bool) if weights.tumor_mode == "per_step" else ~self.tumor_paid[rows]
@@ -185,7 +213,7 @@ class NeedleBatch:
         candidates &= ((hi >= tb[:, :3]) & (lo <= tb[:, 3:])).all(axis=1)
         reached = entry <= 1.0
         touched, collision, hit, clearance = self._collisions(start_p, start_q, end_p, roll, scenes,
-                                                              reached | candidates)
+                                                              reached | candidates, length, kappa)
         if self.boxes is not None:
             box = self.boxes[scenes]
             left = ~((box[:, :3] <= end_p) & (end_p <= box[:, 3:])).all(axis=1)
@@ -222,6 +250,8 @@ class NeedleBatch:
             self.distance[rows] = distance
             self.termination[rows] = termination
             self._tip_clearance = None
+        if self.noise is not None:
+            self._track(rows)
         return {"reward": reward, "termination": termination, "collision_fraction": collision, "hit": hit,
                 "clearance": clearance, "roll": roll, "start": start, "tumor": tumor, "left": left,
                 "touched": touched}
@@ -254,7 +284,7 @@ class NeedleBatch:
         return touched
 
     def _collisions(self, start_p: np.ndarray, start_q: np.ndarray, end_p: np.ndarray, roll: np.ndarray,
-                    scenes: np.ndarray, need_fraction: np.ndarray
+                    scenes: np.ndarray, need_fraction: np.ndarray, lengths: Any = None, kappas: Any = None,
                     ) -> tuple[np.ndarray, np.ndarray, list[str | None], np.ndarray]:
         """(touched (M,), first-contact fractions (M,), structures, grid clearance (M,) mm at the
         step ends) of M steps: the exact swept
@@ -265,12 +295,22 @@ class NeedleBatch:
         the big ball, else on all the small ones.
         Fractions are ``inf`` where nothing is touched; where something is, they are exact
         (bisection, as the single env) when ``exact_fractions`` or ``need_fraction`` says so
-        (a target entry or a tumor sample in the same step depends on it), else ``nan``."""
+        (a target entry or a tumor sample in the same step depends on it), else ``nan``.
+        ``lengths``/``kappas``: the steps' true lengths (mm) and curvatures, scalars or (M,)
+        (default: the config's; execution noise gives one per step)."""
         config = self.config
         m = len(scenes)
+        lengths = config.step_length if lengths is None else lengths
+        kappas = config.kappa if kappas is None else kappas
         chord = end_p - start_p
         length = np.sqrt(np.einsum("ij,ij->i", chord, chord))
-        padding = config.needle_radius + self._sagitta
+        if np.ndim(kappas) == 0:
+            bulge = self._sagitta
+        else:  # per-step sagitta (1 - cos(kappa L / 2)) / kappa, as kinematics.sagitta
+            kappas, lengths = np.broadcast_to(kappas, (m,)), np.broadcast_to(lengths, (m,))
+            safe = np.maximum(kappas, 1e-12)
+            bulge = np.where(kappas > 0.0, (1.0 - np.cos(0.5 * kappas * lengths)) / safe, 0.0)
+        padding = config.needle_radius + bulge
         # One bank lookup: the ball around each chord's midpoint that holds its whole swept
         # capsule (it clears most steps), and the step ends (their clearance; radius inf).
         points = np.concatenate([start_p + 0.5 * chord, end_p])
@@ -280,7 +320,7 @@ class NeedleBatch:
         clear, end_clearance = proven[:m], values[m:]
         rest = np.nonzero(~clear)[0]
         if len(rest):  # the rest: _BALLS smaller balls along the chord, all of them clear
-            radius = length[rest] / (2 * _BALLS) + config.needle_radius + self._sagitta
+            radius = length[rest] / (2 * _BALLS) + (padding if np.ndim(padding) == 0 else padding[rest])
             centres = start_p[rest, None, :] + _BALL_AT[None, :, None] * chord[rest, None, :]
             clear[rest] = self.bank.clear_within(centres.reshape(-1, 3), np.repeat(scenes[rest], _BALLS),
                                                  np.repeat(radius, _BALLS)).reshape(-1, _BALLS).all(axis=1)
@@ -292,14 +332,15 @@ class NeedleBatch:
         for j in unproven:
             scene = self.contexts[scenes[j]].scene
             a, b = start_p[j], end_p[j]
-            if not _touches(scene, a, b, padding):
+            if not _touches(scene, a, b, float(padding if np.ndim(padding) == 0 else padding[j])):
                 continue
             touched[j] = True
             if not (self.exact_fractions or need_fraction[j]):
                 collision[j] = math.nan
                 continue
             _, contact = advance(scene, Pose.unchecked(a, start_q[j]), float(roll[j]),
-                                 config.step_length, config.kappa, config.needle_radius)
+                                 float(np.broadcast_to(lengths, (m,))[j]), float(np.broadcast_to(kappas, (m,))[j]),
+                                 config.needle_radius)
             collision[j] = contact.fraction
             hit[j] = contact.structure
         return touched, collision, hit, end_clearance
@@ -451,6 +492,8 @@ class VectorNeedleEnv(VectorEnv):
                 raise ValueError(f"seed must be an int or {self.num_envs} seeds, got {len(seeds)}")
         if seed is not None or not self._started:
             self._rngs = [seeding.np_random(s)[0] for s in seeds]
+            if self.batch.noise is not None:  # one noise generator for the batch, from the first seed
+                self.batch.seed_noise(None if seeds[0] is None else [int(seeds[0]), 0x6E6F697365])
             if self.start_pool:
                 self._pool = self._build_pool(self._rngs[0].spawn(1)[0])
         self._started = True

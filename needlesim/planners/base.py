@@ -263,7 +263,7 @@ def no_plan(
 
 def finish_plan(
     scene: "Scene", plan: Plan, *, needle_radius: float, max_insertion: float, status: str | None = None,
-    entry_exemption: float = 0.0,
+    entry_exemption: float = 0.0, tissue_model: Any = "uniform",
 ) -> Plan:
     """Validate ``plan`` from scratch and return it with the verdict recorded.
 
@@ -271,12 +271,12 @@ def finish_plan(
     failed validation gets the failure as its status (``"collision"``, ``"out_of_bounds"``,
     ``"max_depth"``); ``info["validation"]`` holds the result. ``status`` (optional) is the
     planner's own status for a plan that did not reach the target. ``entry_exemption``
-    (mm) is passed to the validator.
+    (mm) and ``tissue_model`` are passed to the validator.
     """
     from needlesim.validation import validate_plan  # lazy: FCL/trimesh, see the module docstring
 
     result = validate_plan(scene, plan, needle_radius=needle_radius, max_insertion=max_insertion,
-                           entry_exemption=entry_exemption)
+                           entry_exemption=entry_exemption, tissue_model=tissue_model)
     info = dict(plan.info)
     info["validation"] = result.to_dict()
     if result.valid:

@@ -77,6 +77,7 @@ from needlesim.planners.ompl import sampling_bounds
 from needlesim.plan import Plan
 from needlesim.task import PAPER_TASK
 from needlesim.env.clearance import GridClearance
+from needlesim.tissue import resolve_tissue_model, tissue_curvature
 
 if TYPE_CHECKING:
     from needlesim.scene import Scene
@@ -120,6 +121,13 @@ class SamplingConfig:
         path_bias: aorrt only, once a solution exists: fraction of the non-goal samples drawn
             around the best path's nodes (Gaussian, one step length wide), the rest uniform.
         max_nodes: the search stops when the tree holds this many nodes.
+        tissue_model: ``"uniform"`` (the paper: every step at ``kappa``), ``"labels"`` or a
+            table ``{class: curvature}``: each step bends at the curvature of the tissue at its
+            start (:mod:`needlesim.tissue`; ``kappa`` is then the largest, 1/R_min).
+        validate: re-check the found plan from scratch (:func:`needlesim.validation.validate_plan`,
+            recorded in ``plan.info["validation"]``; default). False returns the search's plan as
+            is, for replanning inside a control loop: every step of it already passed the
+            search's own collision test (the grid's proven-free balls or the exact swept check).
     """
 
     time_limit: float = 1.0
@@ -143,8 +151,13 @@ class SamplingConfig:
     clearance_reference: float = 5.0
     path_bias: float = 0.3
     max_nodes: int = 500_000
+    tissue_model: Any = "uniform"
+    validate: bool = True
 
     def __post_init__(self) -> None:
+        if not isinstance(self.validate, bool):
+            raise ValueError(f"SamplingConfig.validate must be True or False, got {self.validate!r}")
+        resolve_tissue_model(self.tissue_model, self.kappa)  # raises on a bad model or table
         if self.needle not in NEEDLE_KINDS:
             raise ValueError(f"SamplingConfig.needle must be one of {NEEDLE_KINDS}, got {self.needle!r}")
         NeedleModel(self.needle, self.kappa, self.step_length)  # kappa > 0, step_length > 0
@@ -369,15 +382,17 @@ class SamplingPlanner:
         steps = nodes[1:]
         poses = np.concatenate([tree.positions[nodes], tree.quaternions[nodes]], axis=1)
         rolls = tree.rolls[steps].copy()
-        curvatures = tree.kappas[steps].copy() if config.needle == "variable" else None
+        curvatures = tree.kappas[steps].copy() if config.needle == "variable" or search.tissue is not None else None
         info["distance_to_target"] = float(np.linalg.norm(poses[-1, :3] - centre))
         plan = Plan(
             poses=poses, actions=bevel_angles(rolls), rolls=rolls, target=centre, planner=self.name,
             computation_time=elapsed, reached_target=True, status="reached",
             target_radius=config.target_radius, info=info, curvatures=curvatures, **common,
         )
+        if not config.validate:
+            return plan
         return finish_plan(scene, plan, needle_radius=config.needle_radius, max_insertion=config.max_insertion,
-                           entry_exemption=config.entry_exemption)
+                           entry_exemption=config.entry_exemption, tissue_model=config.tissue_model)
 
 
 class _Search:
@@ -387,6 +402,7 @@ class _Search:
                  rng: np.random.Generator, grid: Any, *, anytime: bool) -> None:
         self.scene, self.config, self.start, self.target, self.rng, self.grid = scene, config, start, target, rng, grid
         self.anytime = anytime
+        self.tissue = resolve_tissue_model(config.tissue_model, config.kappa)
         self.bounds = sampling_bounds(scene, start.position, target, config.bounds_margin)
         bulge = sagitta(config.step_length, config.kappa)
         self.inner = np.stack([self.bounds[0] + bulge, self.bounds[1] - bulge])
@@ -542,7 +558,7 @@ class _Search:
         rolls, duty = self._controls(parents, samples, needed)
         per = rolls.shape[1]
         flat_parents = np.repeat(parents, per)
-        kappas = (duty * config.kappa).reshape(-1)
+        kappas = self._tissue_kappas(flat_parents, (duty * config.kappa).reshape(-1))
         ends, quaternions = self._propagate(flat_parents, rolls.reshape(-1), kappas)
         gap = ends - np.repeat(samples, per, axis=0)
         score = np.einsum("pd,pd->p", gap, gap)
@@ -585,17 +601,28 @@ class _Search:
             rolls = np.arctan2(-local[:, 0], local[:, 1])
             kappas = (np.clip(needed / config.kappa, 0.0, 1.0) * config.kappa if config.needle == "variable"
                       else np.full(new.size, config.kappa))
+            kappas = self._tissue_kappas(new, kappas)
             ends, quaternions = self._propagate(new, rolls, kappas)
             new, kept = self._grow(new, rolls, kappas, ends, quaternions)
             samples = samples[kept]
         return new, samples
 
+    def _tissue_kappas(self, parents: np.ndarray, kappas: np.ndarray) -> np.ndarray:
+        """The steps' curvatures (M,) mm^-1: ``kappas`` (at most ``config.kappa``) as they are
+        for the uniform tissue model, else scaled by the tissue's curvature at each parent
+        over ``config.kappa``."""
+        if self.tissue is None:
+            return kappas
+        local = tissue_curvature(self.scene, self.tissue, self.tree.positions[parents])
+        return kappas * (local / self.config.kappa)
+
     def _propagate(self, parents: np.ndarray, rolls: np.ndarray, kappas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """End positions (M, 3) and orientations (M, 4) of one step from each parent node."""
         config, tree = self.config, self.tree
         self.counts["propagations"] += parents.size
+        per_step = config.needle == "variable" or self.tissue is not None
         return step_batch(tree.positions[parents], tree.quaternions[parents], rolls, config.step_length,
-                          kappas if config.needle == "variable" else config.kappa)
+                          kappas if per_step else config.kappa)
 
     def _grow(self, parents: np.ndarray, rolls: np.ndarray, kappas: np.ndarray, ends: np.ndarray,
               quaternions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
