@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import shutil
 
+import numpy as np
 import pytest
 
 from needlesim.anatomy.io import AnatomyInputError
@@ -11,6 +12,7 @@ from needlesim.anatomy.prepare import (
     discover_brats, discover_ixi, prepare_batch, read_index, split_subjects, subject_key,
 )
 from needlesim.anatomy.testing import write_toy_subject
+from needlesim.tissue import TISSUE_CLASSES, tissue_volume
 
 
 def test_subject_key_of_ixi_names():
@@ -91,6 +93,9 @@ def test_prepare_folder_command_writes_scenes_and_index(dataset, tmp_path):
         scene = Scene.load(out / entry["scene"])
         assert scene.metadata["subject"] == entry["subject"]
         assert scene.metadata["sources"]["tumor"].endswith("_seg.nii.gz")
+        classes = np.bincount(tissue_volume(scene).ravel(), minlength=len(TISSUE_CLASSES))  # issue 25
+        for name in ("cerebral_white", "csf", "brainstem_cerebellum", "tumor"):
+            assert classes[TISSUE_CLASSES.index(name)] > 0, name
     assert json.loads((out / "index.json").read_text())["parameters"]["tumor"]["overlap_fraction"] == 0.9
     assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
     # a second run reuses the scenes

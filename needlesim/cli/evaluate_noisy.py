@@ -33,11 +33,12 @@ def add_noisy_arguments(parser: argparse.ArgumentParser) -> None:
                        help="time limit of each replan, s (default 0.5)")
     group.add_argument("--policies", nargs="*", default=["sac", "ppo", "ddpg"], metavar="NAME[=FOLDER]",
                        help="closed-loop policies: shipped names or NAME=run folder (default sac ppo ddpg)")
-    group.add_argument("--problems-from", default="results/full", metavar="DIR",
-                       help="a fixed-start results folder (starts.csv, oracle.csv) whose open problems are run "
-                            "(default results/full)")
+    group.add_argument("--problems-from", default="open", metavar="open|DIR",
+                       help="open (default): the open protocol's problems of the cohort's test scenes "
+                            "(--starts-per-scene per scene, default 2; screening cached in --out); or a fixed-start "
+                            "results folder (starts.csv, oracle.csv, e.g. results/full) whose open problems are run")
     group.add_argument("--max-scenes", type=int, default=None, metavar="N",
-                       help="only the open problems of the first N scenes (size the run to the machine)")
+                       help="only the first N scenes (size the run to the machine)")
 
 
 def _mapping_or_name(text: str, flag: str) -> Any:
@@ -69,6 +70,8 @@ def noisy_command(args: argparse.Namespace) -> str:
              "--seed", str(args.seed), "--policies", *args.policies]
     if args.max_scenes is not None:
         words += ["--max-scenes", str(args.max_scenes)]
+    if args.starts_per_scene is not None:
+        words += ["--starts-per-scene", str(args.starts_per_scene)]
     if args.report_only:
         words.append("--report-only")
     return " ".join(shlex.quote(w) for w in words + ["--out", args.out])
@@ -79,7 +82,7 @@ def run_noisy(args: argparse.Namespace, out: Path, info: dict[str, Any],
     """Run (unless ``--report-only``) and report the noisy protocol into ``out``."""
     # lazy: keeps `needlesim --help` fast (loads FCL, pandas, torch)
     from needlesim.evaluation.noisy_protocol import (
-        NoisyConfig, open_problems, read_noisy_rows, run_noisy_protocol, write_noisy_report)
+        NoisyConfig, fixed_start_open_problems, read_noisy_rows, run_noisy_protocol, write_noisy_report)
 
     info = {**info, "command": noisy_command(args), "protocol": "noisy"}
     if not args.report_only:
@@ -89,7 +92,14 @@ def run_noisy(args: argparse.Namespace, out: Path, info: dict[str, Any],
                              tissue_model=_mapping_or_name(args.tissue_model, "--tissue-model"),
                              replan_every=args.replan_every, replan_time_limit=args.replan_time_limit,
                              policies=_policies(args.policies), seed=args.seed)
-        problems = open_problems(args.problems_from, args.max_scenes)
+        if args.problems_from == "open":
+            from needlesim.evaluation.open_protocol import open_problems  # lazy: the anatomy pipeline
+
+            per_scene = args.starts_per_scene if args.starts_per_scene is not None else 2
+            problems = open_problems("test", seed=args.seed, per_scene=per_scene, limit=args.max_scenes,
+                                     cache=out / "open_screening", progress=not args.no_progress)
+        else:
+            problems = fixed_start_open_problems(args.problems_from, args.max_scenes)
         print(f"needlesim evaluate --protocol noisy: {len(problems)} open problem(s) x {config.executions} "
               f"execution(s) x (open-loop, replan, {len(config.policies)} closed-loop) -> {out}")
         run_noisy_protocol(problems, out, config, progress=not args.no_progress)

@@ -32,12 +32,13 @@ from needlesim.atomic import atomic_write_text
 from needlesim.env import EnvConfig
 from needlesim.evaluation.executions import (
     PolicyActor, Replanner, execute_open_loop, execute_policy, execute_replan, execution_env)
+from needlesim.evaluation.problems import Problem
 from needlesim.evaluation.statistics import success_rates
 from needlesim.evaluation.tables import markdown_table, quantile_table
 from needlesim.noise import resolve_noise
 from needlesim.tissue import resolve_tissue_model
 
-__all__ = ["NOISY_COLUMNS", "NoisyConfig", "NoisyProblem", "open_problems", "run_noisy_protocol",
+__all__ = ["NOISY_COLUMNS", "NoisyConfig", "fixed_start_open_problems", "run_noisy_protocol",
            "noise_seed", "write_noisy_report", "read_noisy_rows"]
 
 NOISY_COLUMNS = (
@@ -98,17 +99,7 @@ class NoisyConfig:
         return dataclasses.replace(base, execution_noise=self.execution_noise, tissue_model=self.tissue_model)
 
 
-@dataclass(frozen=True)
-class NoisyProblem:
-    """One problem: ``scene_id``, ``scene_path``, ``start_index``, ``start`` (3,) mm."""
-
-    scene_id: str
-    scene_path: str
-    start_index: int
-    start: tuple[float, float, float]
-
-
-def open_problems(results_dir: str | Path, limit_scenes: int | None = None) -> list[NoisyProblem]:
+def fixed_start_open_problems(results_dir: str | Path, limit_scenes: int | None = None) -> list[Problem]:
     """The problems of a fixed-start run (``starts.csv``) its ``oracle.csv`` leaves open
     (every verdict but ``unreachable``), in file order; ``limit_scenes``: only the first N scenes."""
     folder = Path(results_dir)
@@ -122,11 +113,11 @@ def open_problems(results_dir: str | Path, limit_scenes: int | None = None) -> l
     if limit_scenes is not None:
         keep = list(dict.fromkeys(merged["scene_id"]))[: int(limit_scenes)]
         merged = merged[merged["scene_id"].isin(keep)]
-    return [NoisyProblem(str(r.scene_id), str(r.scene_path), int(r.start_index), (float(r.x), float(r.y), float(r.z)))
+    return [Problem(str(r.scene_id), str(r.scene_path), int(r.start_index), (float(r.x), float(r.y), float(r.z)))
             for r in merged.itertuples(index=False)]
 
 
-def noise_seed(seed: int, problem: NoisyProblem, execution: int) -> int:
+def noise_seed(seed: int, problem: Problem, execution: int) -> int:
     """The noise seed of execution ``execution`` of ``problem`` (the same for every mode)."""
     key = zlib.crc32(problem.scene_id.encode("utf-8"))
     return int(np.random.SeedSequence([int(seed), key, problem.start_index, int(execution)]).generate_state(1)[0])
@@ -149,7 +140,7 @@ def _load_policies(config: NoisyConfig) -> list[tuple[str, Any, EnvConfig]]:
     return loaded
 
 
-def _no_plan_rows(planner: str, problem: NoisyProblem, config: NoisyConfig) -> list[dict[str, Any]]:
+def _no_plan_rows(planner: str, problem: Problem, config: NoisyConfig) -> list[dict[str, Any]]:
     rows = []
     for mode in ("open-loop", "replan"):
         for i in range(config.executions):
@@ -160,7 +151,7 @@ def _no_plan_rows(planner: str, problem: NoisyProblem, config: NoisyConfig) -> l
     return rows
 
 
-def problem_rows(problem: NoisyProblem, scene: Any, config: NoisyConfig,
+def problem_rows(problem: Problem, scene: Any, config: NoisyConfig,
                  policies: Sequence[tuple[str, Any, EnvConfig]], skip: frozenset[str] = frozenset()) -> list[dict[str, Any]]:
     """Every execution of one problem (all modes), as ``noisy.csv`` rows; planners and
     policies named in ``skip`` (already done) are left out."""
@@ -220,7 +211,7 @@ def read_noisy_rows(path: str | Path) -> pd.DataFrame:
     return frame
 
 
-def run_noisy_protocol(problems: Sequence[NoisyProblem], out_dir: str | Path, config: NoisyConfig, *,
+def run_noisy_protocol(problems: Sequence[Problem], out_dir: str | Path, config: NoisyConfig, *,
                        load: Callable[[str], Any] | None = None, progress: bool = False) -> pd.DataFrame:
     """Execute every problem (skipping those already in ``out_dir/noisy.csv``: resumable),
     rewriting ``noisy.csv`` atomically after each problem; returns all rows."""
