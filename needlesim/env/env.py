@@ -26,7 +26,7 @@ from needlesim.collision import advance
 from needlesim.entry import StartRegion
 from needlesim.env.clearance import GridClearance, clearance_grids
 from needlesim.env.config import EnvConfig
-from needlesim.env.observations import ObservationBuilder, observation_layout
+from needlesim.env.observations import ObservationBuilder, StartFrame, observation_layout
 from needlesim.env.rewards import (
     arc_sphere_entry,
     decide_termination,
@@ -52,7 +52,15 @@ _STATUS = {
     "out_of_bounds": "out_of_bounds",
     "max_depth": "max_depth",
 }
-_RESET_OPTIONS = ("scene", "start", "noise_seed")
+_RESET_OPTIONS = ("scene", "start", "orientation", "noise_seed")
+
+
+def _checked_orientation(value: Any) -> tuple[float, float, float, float]:
+    """``options["orientation"]`` as a unit scalar-last quaternion, or a ValueError naming it."""
+    q = np.asarray(value, dtype=np.float64).reshape(-1)
+    if q.shape != (4,) or not np.all(np.isfinite(q)) or abs(float(np.linalg.norm(q)) - 1.0) > 1e-6:
+        raise ValueError(f"options['orientation'] must be a unit (4,) quaternion (x, y, z, w), got {value!r}")
+    return tuple(float(v) for v in q)
 _REACHABLE_CANDIDATES = 64
 _INSERTION_DIRECTION = (0.0, 0.0, -1.0)  # tip_direction of INSERTION_QUATERNION
 
@@ -166,6 +174,7 @@ class NeedleSteeringEnv(gym.Env):
         self.scene: Scene | None = None
         self.scene_index: int | None = None
         self.pose: Pose | None = None
+        self._start_frame: StartFrame | None = None
         self._termination: str | None = None
         self._poses: list[np.ndarray] = []
         self._actions: list[float] = []
@@ -306,8 +315,11 @@ class NeedleSteeringEnv(gym.Env):
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Start an episode. ``options``: ``"scene"`` (int index into the cohort) and/or
         ``"start"`` ((3,) mm start point) pin what is otherwise drawn from ``np_random``;
-        with execution noise, ``"noise_seed"`` (int >= 0) seeds the episode's noise (default:
-        drawn from ``np_random`` after the start, so ``reset(seed=s)`` fixes it too)."""
+        ``"orientation"`` ((4,) unit world quaternion, scalar-last; default the insertion
+        frame) starts the tip tilted, observed in its start frame
+        (:class:`~needlesim.env.observations.StartFrame`); with execution noise, ``"noise_seed"``
+        (int >= 0) seeds the episode's noise (default: drawn from ``np_random`` after the start,
+        so ``reset(seed=s)`` fixes it too)."""
         super().reset(seed=seed)
         options = dict(options or {})
         unknown = sorted(set(options) - set(_RESET_OPTIONS))
@@ -326,7 +338,10 @@ class NeedleSteeringEnv(gym.Env):
         self._context = context
         self.scene = context.scene
         self.scene_index = index
-        self.pose = Pose(start, INSERTION_QUATERNION)
+        orientation = options.get("orientation")
+        orientation = INSERTION_QUATERNION if orientation is None else _checked_orientation(orientation)
+        self.pose = Pose(start, orientation)
+        self._start_frame = StartFrame.of(start, orientation)
         self._bevel = 0.0
         self._depth = 0.0
         self._last_action = 0.0
@@ -420,9 +435,11 @@ class NeedleSteeringEnv(gym.Env):
         assert self._context is not None and self.pose is not None
         if self._tracked is not None:
             position, quaternion = self._tracked
-            return self._context.builder(position, quaternion, self._bevel, self._depth, self._last_action)
+            return self._context.builder(position, quaternion, self._bevel, self._depth, self._last_action,
+                                         self._start_frame)
         return self._context.builder(
-            self.pose.position, self.pose.quaternion, self._bevel, self._depth, self._last_action
+            self.pose.position, self.pose.quaternion, self._bevel, self._depth, self._last_action,
+            self._start_frame,
         )
 
     def _curvature_for(self, action: Any) -> float:
