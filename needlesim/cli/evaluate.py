@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any
 from dataclasses import asdict
 from needlesim import __version__
+from needlesim.cli.evaluate_noisy import add_noisy_arguments, run_noisy
 from needlesim.commandline import bounded_int
 from needlesim.limits import MAX_CANDIDATES, MAX_STARTS_PER_SCENE, check_memory
 import numpy
@@ -50,7 +51,7 @@ QUICK = {"scenes": "test:2", "starts_per_scene": 2, "rrt_time_limit": 2.0}
 BYTES_PER_PLAN = 16_384
 """Generous memory estimate per planned problem (its task, row and problem objects), checked
 against the available memory before the starts are drawn."""
-PROTOCOLS = ("paper", "open", "entry")
+PROTOCOLS = ("paper", "open", "entry", "noisy")
 
 
 def protocol_of(args: argparse.Namespace) -> str:
@@ -99,7 +100,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--protocol", default=None, choices=PROTOCOLS,
                         help="paper: fixed starts (section IV, default); open: fixed starts the solvability oracle "
                              "does not prove unsolvable (default with --quick); entry: every planner searches the "
-                             "entry region of each scene and returns its best plan")
+                             "entry region of each scene and returns its best plan; noisy: the open problems executed "
+                             "--executions times per mode (open-loop, replan, closed-loop) under execution noise")
     parser.add_argument("--open-candidates", type=bounded_int(1, MAX_CANDIDATES), default=None, metavar="N",
                         help=f"--protocol open: candidate starts looked at per scene before it counts as short, "
                              f"1-{MAX_CANDIDATES:,} (default 2000)")
@@ -109,6 +111,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="--protocol entry: cone of insertion directions around inferior, degrees (default 0)")
     parser.add_argument("--candidates", type=bounded_int(1, MAX_CANDIDATES), default=64, metavar="K",
                         help=f"--protocol entry: candidate entries per scene, 1-{MAX_CANDIDATES:,} (default 64)")
+    add_noisy_arguments(parser)
     parser.set_defaults(func=run_evaluate)
 
 
@@ -320,6 +323,10 @@ def _evaluate_into(args: argparse.Namespace, out: Path) -> int:
     from needlesim.evaluation.runner import ResultStore, RunConfig, default_workers, make_tasks, run_tasks
 
     protocol = protocol_of(args)
+    if protocol == "noisy":  # issue 25: needlesim.cli.evaluate_noisy
+        if args.report_only and not (out / "noisy.csv").is_file():
+            raise ValueError(f"--report-only: {out} holds no noisy.csv to report on")
+        return run_noisy(args, out, provenance(args, command_line(args)), _append_run)
     entry_protocol = protocol == "entry"
     info = provenance(args, command_line(args))
     names = list(args.planners or DEFAULT_PLANNERS)
