@@ -17,12 +17,14 @@ from needlesim.planners.base import (
     PLANNER_NAMES,
     POLICY_ALGORITHMS,
     SAMPLED_POLICY_PLANNERS,
+    RESOLUTION_ALGORITHMS,
     SAMPLING_ALGORITHMS,
     SEARCH_POLICY_PLANNERS,
     Planner,
 )
 from needlesim.planners.policy import PolicyConfig, PolicyPlanner
 from needlesim.planners.ompl import OMPLPlanner, OMPLConfig
+from needlesim.planners.rcs import RCSConfig, RCSPlanner
 from needlesim.planners.sampling import SamplingConfig, SamplingPlanner
 from needlesim.planners.search import PolicySearchPlanner, SearchConfig
 from needlesim.planners.straight import StraightConfig, StraightPlanner
@@ -42,7 +44,8 @@ def make_planner(name: str, **kwargs: Any) -> Planner:
     :class:`~needlesim.planners.search.SearchConfig` for ``"sac-search"``, ``"ppo-search"``,
     ``"ddpg-search"`` (the policy-guided search; e.g. ``time_limit=``, ``anytime=True``);
     :class:`StraightConfig` for ``"straight"``; :class:`SamplingConfig` for ``"fastrrt"``
-    and ``"aorrt"`` (e.g. ``needle="variable"``). A ready config may be passed as
+    and ``"aorrt"`` (e.g. ``needle="variable"``); :class:`RCSConfig` for ``"rcs"`` (e.g.
+    ``max_resolution=2``). A ready config may be passed as
     ``config=`` instead.
 
     Raises:
@@ -66,6 +69,8 @@ def make_planner(name: str, **kwargs: Any) -> Planner:
         return PolicySearchPlanner(algo, _config(SearchConfig, key, kwargs), name=key)
     if key in SAMPLING_ALGORITHMS:
         return SamplingPlanner(key, _config(SamplingConfig, key, kwargs))
+    if key in RESOLUTION_ALGORITHMS:
+        return RCSPlanner(_config(RCSConfig, key, kwargs))
     if key == "straight":
         return StraightPlanner(_config(StraightConfig, key, kwargs))
     raise ValueError(f"unknown planner {name!r}; choose one of {', '.join(PLANNER_NAMES)}")
