@@ -38,6 +38,7 @@ EXTRA_OF_MODULE: dict[str, str] = {
     "rl_zoo3": "zoo",
     "requests": "zoo",
     "ray": "ray",
+    "numba": "fast",
     "nilearn": "templates",
 }
 """Top-level import name -> the extra of ``pyproject.toml`` that installs it (the first that

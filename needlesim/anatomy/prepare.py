@@ -23,6 +23,7 @@ from needlesim.anatomy.tumor import (
 from needlesim.anatomy.vessels import VesselConfig, segment_vessels
 from needlesim.atomic import atomic_write_text
 from needlesim.labels import TUMOR
+from needlesim.tissue import tissue_classes
 
 log = logging.getLogger(__name__)
 
@@ -144,7 +145,7 @@ def prepare_subject(
         "brainstem_centroid_voxel": [float(v) for v in seg.brainstem_centroid_voxel],
         "label_counts": {str(k): int(v) for k, v in enumerate(np.bincount(labels.ravel(), minlength=4))},
     }
-    return LabelVolume(labels, t1_affine, seg.brain, landmarks, metadata)
+    return LabelVolume(labels, t1_affine, seg.brain, landmarks, metadata, tissue_classes(aseg, labels))
 
 
 def find_segmentation(fastsurfer_dir: Path, subject: str, t1: Path) -> Path | None:

@@ -38,7 +38,12 @@ from pathlib import Path
 from typing import Any
 from dataclasses import asdict
 from needlesim import __version__
+<<<<<<< HEAD
 from needlesim.commandline import bounded_int, choice_of
+=======
+from needlesim.cli.evaluate_noisy import add_noisy_arguments, run_noisy
+from needlesim.commandline import bounded_int
+>>>>>>> main
 from needlesim.limits import MAX_CANDIDATES, MAX_STARTS_PER_SCENE, check_memory
 from needlesim.planners.base import PLANNER_NAMES
 import numpy
@@ -51,7 +56,7 @@ QUICK = {"scenes": "test:2", "starts_per_scene": 2, "rrt_time_limit": 2.0}
 BYTES_PER_PLAN = 16_384
 """Generous memory estimate per planned problem (its task, row and problem objects), checked
 against the available memory before the starts are drawn."""
-PROTOCOLS = ("paper", "open", "entry")
+PROTOCOLS = ("paper", "open", "entry", "noisy")
 
 
 def protocol_of(args: argparse.Namespace) -> str:
@@ -101,7 +106,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--protocol", default=None, choices=PROTOCOLS,
                         help="paper: fixed starts (section IV, default); open: fixed starts the solvability oracle "
                              "does not prove unsolvable (default with --quick); entry: every planner searches the "
-                             "entry region of each scene and returns its best plan")
+                             "entry region of each scene and returns its best plan; noisy: the open problems executed "
+                             "--executions times per mode (open-loop, replan, closed-loop) under execution noise")
     parser.add_argument("--open-candidates", type=bounded_int(1, MAX_CANDIDATES), default=None, metavar="N",
                         help=f"--protocol open: candidate starts looked at per scene before it counts as short, "
                              f"1-{MAX_CANDIDATES:,} (default 2000)")
@@ -111,6 +117,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="--protocol entry: cone of insertion directions around inferior, degrees (default 0)")
     parser.add_argument("--candidates", type=bounded_int(1, MAX_CANDIDATES), default=64, metavar="K",
                         help=f"--protocol entry: candidate entries per scene, 1-{MAX_CANDIDATES:,} (default 64)")
+    add_noisy_arguments(parser)
     parser.set_defaults(func=run_evaluate)
 
 
@@ -132,11 +139,11 @@ def parse_option(text: str) -> tuple[str, str, Any]:
 
 def planner_specs(names: list[str], *, rrt_time_limit: float | None, seed: int, options: list[str]) -> list:
     """One :class:`PlannerSpec` per name with its options (OMPL planners get the time limit and
-    seed, fastrrt/aorrt the seed)."""
+    seed, fastrrt/aorrt/rcs the seed)."""
     # lazy: keeps `needlesim --help` fast (loads FCL, trimesh, scipy, pandas)
     from needlesim.evaluation.runner import PlannerSpec
     from needlesim.planners import OMPL_ALGORITHMS, PLANNER_NAMES
-    from needlesim.planners.base import SAMPLING_ALGORITHMS
+    from needlesim.planners.base import SEARCH_ALGORITHMS
 
     if len(set(names)) != len(names):
         raise ValueError(f"--planners lists a name twice: {' '.join(names)}")
@@ -156,8 +163,8 @@ def planner_specs(names: list[str], *, rrt_time_limit: float | None, seed: int, 
             kwargs.setdefault("seed", seed)
             if rrt_time_limit is not None:
                 kwargs.setdefault("time_limit", float(rrt_time_limit))
-        elif name in SAMPLING_ALGORITHMS:
-            kwargs.setdefault("seed", seed)  # fastrrt/aorrt keep their own time limit (1 s)
+        elif name in SEARCH_ALGORITHMS:
+            kwargs.setdefault("seed", seed)  # fastrrt/aorrt/rcs keep their own time limit (1 s)
         specs.append(PlannerSpec(name, tuple(sorted(kwargs.items()))))
     return specs
 
@@ -322,6 +329,10 @@ def _evaluate_into(args: argparse.Namespace, out: Path) -> int:
     from needlesim.evaluation.runner import ResultStore, RunConfig, default_workers, make_tasks, run_tasks
 
     protocol = protocol_of(args)
+    if protocol == "noisy":  # issue 25: needlesim.cli.evaluate_noisy
+        if args.report_only and not (out / "noisy.csv").is_file():
+            raise ValueError(f"--report-only: {out} holds no noisy.csv to report on")
+        return run_noisy(args, out, provenance(args, command_line(args)), _append_run)
     entry_protocol = protocol == "entry"
     info = provenance(args, command_line(args))
     names = list(args.planners or DEFAULT_PLANNERS)
