@@ -38,12 +38,8 @@ from pathlib import Path
 from typing import Any
 from dataclasses import asdict
 from needlesim import __version__
-<<<<<<< HEAD
-from needlesim.commandline import bounded_int, choice_of
-=======
 from needlesim.cli.evaluate_noisy import add_noisy_arguments, run_noisy
-from needlesim.commandline import bounded_int
->>>>>>> main
+from needlesim.commandline import bounded_int, choice_of
 from needlesim.limits import MAX_CANDIDATES, MAX_STARTS_PER_SCENE, check_memory
 from needlesim.planners.base import PLANNER_NAMES
 import numpy

@@ -30,12 +30,8 @@ from needlesim.planners.base import (
     resolve_target,
 )
 
-<<<<<<< HEAD
-_SEARCH_ALGORITHMS = OMPL_ALGORITHMS + SAMPLING_ALGORITHMS
-_PLANNER = choice_of(PLANNER_NAMES, "planner")  # a typo'd name gets the closest one suggested
-=======
 _SEARCH_ALGORITHMS = OMPL_ALGORITHMS + SEARCH_ALGORITHMS + SEARCH_POLICY_PLANNERS
->>>>>>> main
+_PLANNER = choice_of(PLANNER_NAMES, "planner")  # a typo'd name gets the closest one suggested
 
 log = logging.getLogger(__name__)
 
