@@ -94,6 +94,8 @@ def test_falls_back_to_sampling_when_the_policy_is_useless(blocked_scene, random
     assert plan.info["fallback_used"] and plan.info["reached_leaves"] == 0 and plan.info["rounds"] == 1
     assert plan.info["min_clearance_mm"] == path_clearance(blocked_scene, plan.dense_points()).min_distance
     assert "min_clearance_mm" not in plan.info["fallback_search"]  # the grid estimate is no claim
+    seeded = make_planner("sac-search", time_limit=20.0, fallback_tree=True, **lean).plan(blocked_scene, START)
+    assert seeded.reached_target and seeded.info["fallback_used"] and validate_plan(blocked_scene, seeded).valid
     failed = make_planner("sac-search", fallback="none", **lean).plan(blocked_scene, START)
     assert not failed.reached_target and not failed.info["fallback_used"] and "min_clearance_mm" not in failed.info
 

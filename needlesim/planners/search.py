@@ -91,6 +91,9 @@ class SearchConfig(PolicyConfig):
         policy_fraction: share of ``time_limit`` the proposal and branching rounds may use
             before the fallback takes over (1: the fallback only runs once no node is open).
         fallback: ``"each"``, ``"group"`` or ``"none"`` (:data:`SEARCH_FALLBACKS`; module docstring).
+        fallback_tree: start the fallback's tree with the policy's nodes (True) or from the
+            start alone with fastrrt's own seed (False: the fallback then repeats fastrrt's
+            very search, so the search solves what fastrrt solves in the time left).
         anytime: keep branching after the first solution until the time limit.
     """
 
@@ -101,9 +104,10 @@ class SearchConfig(PolicyConfig):
     branch_dives: int = 3
     max_expansions: int = 2
     expansion_penalty: float = 1.0
-    max_rounds: int = 64
-    policy_fraction: float = 0.3
+    max_rounds: int = 16
+    policy_fraction: float = 0.2
     fallback: str = "each"
+    fallback_tree: bool = False
     anytime: bool = False
 
     def __post_init__(self) -> None:
@@ -225,7 +229,10 @@ class _BatchSearch:
         self.spent = np.zeros(n)              # s of search charged to each job
         self.first_solution = np.full(n, math.nan)
         self.rounds = np.zeros(n, dtype=np.int64)
-        self.reached: list[list[int]] = [[] for _ in range(n)]  # goal leaves not yet validated, per job
+        # Per job: rollouts (start node, record) not yet added to the tree, and those that
+        # reached the target but are not yet validated.
+        self.pending: list[list[tuple[int, dict[str, Any]]]] = [[] for _ in range(n)]
+        self.reached: list[list[tuple[int, dict[str, Any]]]] = [[] for _ in range(n)]
         self.best: list[Plan | None] = [None] * n  # the validated solution of each job
         self.best_clearance = np.full(n, -np.inf)
         self.solved_at = np.full(n, math.nan)  # the job's spent time when its best was found
@@ -254,16 +261,31 @@ class _BatchSearch:
         began = time.perf_counter()
         self.counts["rollouts"] += len(records)
         for start, record in zip(starts, records):
-            self._add_record(int(start), record)
+            job = int(nodes.job[start])
+            self.pending[job].append((int(start), record))
+            if record["termination"] == _REACHED:
+                self.reached[job].append((int(start), record))
+                self.leaves[job] += 1
         self._charge(nodes.job[starts], elapsed + time.perf_counter() - began)
         return records
+
+    def _materialise(self, active: np.ndarray) -> None:
+        """Turn the pending rollouts of the ``active`` jobs into tree nodes (jobs solved by
+        their first proposals never pay for this)."""
+        began = time.perf_counter()
+        jobs = np.nonzero(active)[0]
+        for job in jobs:
+            for start, record in self.pending[job]:
+                self._add_record(start, record)
+            self.pending[job] = []
+        self._charge(jobs, time.perf_counter() - began)
 
     def _state(self, node_ids: np.ndarray) -> dict[str, np.ndarray]:
         return self.nodes.state(node_ids, self.roots[self.nodes.job[node_ids]], self.env_config.step_length)
 
     def _add_record(self, start: int, record: dict[str, Any]) -> None:
         """The states of one rollout from node ``start`` as a chain of nodes (up to the last
-        safe one when it ended in an obstacle or out of the volume)."""
+        safe one when it ended in an obstacle or out of the volume; a goal leaf is closed)."""
         nodes, config = self.nodes, self.env_config
         termination = record["termination"]
         count = len(record["rolls"]) if termination in (_REACHED, _DEPTH, 0) else len(record["rolls"]) - 1
@@ -277,14 +299,11 @@ class _BatchSearch:
         is_open = ~hopeless & (steps < config.max_steps)
         if termination == _REACHED:
             is_open[-1] = False
-        added = nodes.add(job=np.full(count, job), parent=np.concatenate([[start], np.arange(count - 1) + nodes.size]),
+        nodes.add(job=np.full(count, job), parent=np.concatenate([[start], np.arange(count - 1) + nodes.size]),
                           position=record["poses"][1:count + 1, :3], quaternion=record["poses"][1:count + 1, 3:],
                           bevel=record["bevels"][:count], steps=steps, last_action=record["actions"][:count],
                           roll=record["rolls"][:count], clearance=clearance, value=np.full(count, np.nan),
                           expansions=np.zeros(count, dtype=np.int64), open=is_open)
-        if termination == _REACHED:
-            self.reached[job].append(int(added[-1]))
-            self.leaves[job] += 1
 
     def _charge(self, jobs: np.ndarray, seconds: float) -> None:
         """Share ``seconds`` among ``jobs`` (one entry per rollout, so in proportion to them)."""
@@ -323,14 +342,16 @@ class _BatchSearch:
             self.reached[job] = []
             scene = self.contexts[self.context_of[job]].scene
             centre = self.centres[self.group[job]]
-            for leaf in sorted(leaves, key=lambda node: -self.nodes.clearance[node]):
-                if self.nodes.clearance[leaf] <= self.best_clearance[job]:
+            clearances = [min(float(self.nodes.clearance[start]), record["min_clearance"]) for start, record in leaves]
+            for index in np.argsort(-np.asarray(clearances), kind="stable"):
+                if clearances[index] <= self.best_clearance[job]:
                     break
                 began = time.perf_counter()
-                plan = finish_plan(scene, record_plan(self._candidate(leaf), centre, env, self.planner.name, 0.0, {}),
+                candidate = self._candidate(*leaves[index])
+                plan = finish_plan(scene, record_plan(candidate, centre, env, self.planner.name, 0.0, {}),
                                    needle_radius=env.needle_radius, max_insertion=env.max_insertion)
                 if plan.reached_target:
-                    self.best[job], self.best_clearance[job] = plan, self.nodes.clearance[leaf]
+                    self.best[job], self.best_clearance[job] = plan, clearances[index]
                     self.solved_at[job] = self.spent[job]
                     if math.isnan(self.first_solution[job]):
                         self.first_solution[job] = self.spent[job]
@@ -354,6 +375,7 @@ class _BatchSearch:
             active &= ~solved
             if config.fallback == "group":
                 active &= ~np.isin(self.group, list(self._solved_groups()))
+        self._materialise(active)
         size = self.nodes.size
         has_open = np.bincount(self.nodes.job[:size][self._selectable()], minlength=len(self.jobs)) > 0
         return active & has_open
@@ -443,7 +465,8 @@ class _BatchSearch:
             self.fallback[job] = self._sampling_search(job, remaining)
 
     def _sampling_search(self, job: int, seconds: float) -> Plan | None:
-        """fastrrt seeded with job ``job``'s tree; its (unvalidated) plan, or None."""
+        """fastrrt for job ``job`` within ``seconds`` (from its policy tree with ``fallback_tree``);
+        its (unvalidated) plan, or None."""
         env, nodes = self.env_config, self.nodes
         context = self.contexts[self.context_of[job]]
         scene = context.scene
@@ -453,17 +476,30 @@ class _BatchSearch:
         root = int(self.roots[job])
         start = Pose.unchecked(nodes.position[root].copy(), nodes.quaternion[root].copy())
         centre = self.centres[self.group[job]]
-        search = _Search(scene, sampling, start, centre, self.rng, GridClearance(scene) if scene.obstacles else None,
+        rng = self.rng if self.config.fallback_tree else np.random.default_rng(self.config.seed)
+        search = _Search(scene, sampling, start, centre, rng, GridClearance(scene) if scene.obstacles else None,
                          anytime=False)
-        size = nodes.size
+        if self.config.fallback_tree:
+            self._materialise(np.arange(len(self.jobs)) == job)
+            self._seed_tree(search, job)
+        return self._finish_sampling(search, job)
+
+    def _seed_tree(self, search: _Search, job: int) -> None:
+        """Add job ``job``'s policy nodes to the fallback's tree (root -> its node 0)."""
+        nodes = self.nodes
+        size, root = nodes.size, int(self.roots[job])
         mine = np.nonzero((nodes.job[:size] == job) & (np.arange(size) != root))[0]  # parents come first
+        if mine.size == 0:
+            return
         index = np.full(size, -1, dtype=np.int64)
         index[root] = 0
-        if mine.size:
-            index[mine] = np.arange(1, mine.size + 1)
-            search.add_nodes(nodes.position[mine], nodes.quaternion[mine], index[nodes.parent[mine]], nodes.roll[mine],
-                             nodes.steps[mine], nodes.clearance[mine])
-            search.tree.open[1:mine.size + 1] = nodes.open[mine]
+        index[mine] = np.arange(1, mine.size + 1)
+        search.add_nodes(nodes.position[mine], nodes.quaternion[mine], index[nodes.parent[mine]], nodes.roll[mine],
+                         nodes.steps[mine], nodes.clearance[mine])
+        search.tree.open[1:mine.size + 1] = nodes.open[mine]
+
+    def _finish_sampling(self, search: _Search, job: int) -> Plan | None:
+        """Run the fallback ``search`` of job ``job``; its (unvalidated) plan, or None."""
         node, info = search.run()
         self.spent[job] += info.pop("elapsed")
         for key in ("min_clearance_mm", "history"):  # grid estimates: no claim of clearance
@@ -472,14 +508,17 @@ class _BatchSearch:
             return None
         return search.plan_of(node, self.planner.name, float(self.spent[job]), {"fallback_search": info})
 
-    def _candidate(self, leaf: int) -> dict[str, Any]:
-        """The rollout-style record of the tree path to ``leaf``."""
+    def _candidate(self, start: int, record: dict[str, Any]) -> dict[str, Any]:
+        """The rollout-style record of the whole path: the tree path to node ``start``, then
+        ``record`` (a rollout from it)."""
         nodes = self.nodes
-        path = np.array(self.nodes.path(leaf))
+        path = np.array(self.nodes.path(start))
         steps = path[1:]
-        return {"poses": np.concatenate([nodes.position[path], nodes.quaternion[path]], axis=1),
-                "bevels": nodes.bevel[steps].copy(), "rolls": nodes.roll[steps].copy(), "termination": _REACHED,
-                "min_clearance": float(nodes.clearance[leaf])}
+        prefix = np.concatenate([nodes.position[path[:-1]], nodes.quaternion[path[:-1]]], axis=1)
+        return {"poses": np.concatenate([prefix, record["poses"]]),
+                "bevels": np.concatenate([nodes.bevel[steps], record["bevels"]]),
+                "rolls": np.concatenate([nodes.roll[steps], record["rolls"]]), "termination": record["termination"],
+                "min_clearance": min(float(nodes.clearance[start]), record["min_clearance"])}
 
     def result(self, job: int) -> Plan:
         """The validated plan of job ``job``, with the search's statistics in ``info``."""
