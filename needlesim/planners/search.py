@@ -60,7 +60,7 @@ from needlesim.planners.base import finish_plan
 from needlesim.planners.critic import NumpyCritic
 from needlesim.planners.policy import PolicyConfig, PolicyPlanner
 from needlesim.planners.rollout import record_plan, rollout
-from needlesim.planners.sampling import SamplingConfig, _Search
+from needlesim.planners.sampling import SamplingConfig, _Search, kernel_context
 from needlesim.env.clearance import GridClearance
 
 if TYPE_CHECKING:
@@ -477,8 +477,9 @@ class _BatchSearch:
         start = Pose.unchecked(nodes.position[root].copy(), nodes.quaternion[root].copy())
         centre = self.centres[self.group[job]]
         rng = self.rng if self.config.fallback_tree else np.random.default_rng(self.config.seed)
-        search = _Search(scene, sampling, start, centre, rng, GridClearance(scene) if scene.obstacles else None,
-                         anytime=False)
+        grid = GridClearance(scene) if scene.obstacles else None
+        # fastrrt's compiled kernels and packed grids: set-up (cached), before the search's clock
+        search = _Search(scene, sampling, start, centre, rng, grid, anytime=False, compiled=kernel_context(scene, grid))
         if self.config.fallback_tree:
             self._materialise(np.arange(len(self.jobs)) == job)
             self._seed_tree(search, job)
