@@ -82,3 +82,12 @@ def test_a_closed_pipe_ends_quietly(tmp_path):
 def test_no_help_text_shows_a_doubled_percent_sign():
     for name, sub in _subcommands().items():
         assert "%%" not in sub.format_help(), name  # descriptions are not %-formatted: one % prints as is
+
+
+def test_verbose_shows_the_planners_debug_messages(capsys):
+    assert main(["plan", "--scene", "default", "--planner", "straight", "-v"]) == 0
+    err = capsys.readouterr().err
+    assert "DEBUG needlesim.planners.base: straight: reached" in err and "validation: ok" in err
+    assert main(["plan", "--scene", "default", "--planner", "straight"]) == 0
+    assert "DEBUG" not in capsys.readouterr().err
+    configure_logging(0)
