@@ -308,7 +308,8 @@ def cohort_scene_paths(split: str = "train", limit: int | None = None, progress:
     Args:
         split: ``"train"`` (20), ``"test"`` (68) or ``"all"`` (88).
         limit: at most this many subjects of the split (the first ones in cohort order).
-        progress: show a tqdm bar.
+        progress: show a tqdm bar (on a terminal only: tqdm's ``disable=None``; callers such as
+            ``needlesim evaluate --scenes test:2`` take the default).
         recipe: defaults to ``needlesim/data/scenes/cohort.json``.
         keep_raw: keep the phantom files (uncompressed ``.nii`` T1/MRA, ``.mgz`` segmentation)
             in the cache's ``raw/`` folder (default: delete them once the scene exists).
@@ -325,7 +326,7 @@ def cohort_scene_paths(split: str = "train", limit: int | None = None, progress:
     root = cohort_dir(recipe)
     template = None
     paths = []
-    for i in tqdm(indices, desc=f"cohort {split}", unit="subject", disable=not progress):
+    for i in tqdm(indices, desc=f"cohort {split}", unit="subject", disable=None if progress else True):
         cached = root / "scenes" / f"{subject_names(recipe)[i]}.npz"
         if not cached.is_file() and template is None:
 
