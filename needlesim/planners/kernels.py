@@ -35,6 +35,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from needlesim.extras import missing_extra_message
+
 __all__ = ["DONE", "NEED_EXACT", "IMPROVED", "Kernels", "GridPack", "load_kernels", "pack_grid",
            "F_SIZE", "I_SIZE", "S_LEN"]
 
@@ -768,6 +770,7 @@ def load_kernels() -> Kernels | None:
         _warm(kernels)
         return kernels
     except Exception as error:  # noqa: BLE001 -- any build failure means "use numpy"
-        warnings.warn(f"needlesim: compiled planner kernels unavailable ({type(error).__name__}: {error}); "
+        extra = missing_extra_message(error, "this")  # names the 'fast' extra
+        warnings.warn(f"needlesim: compiled planner kernels unavailable ({extra or f'{type(error).__name__}: {error}'}); "
                       "the planners use their numpy path (same results, slower)", RuntimeWarning, stacklevel=2)
         return None
