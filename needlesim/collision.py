@@ -26,7 +26,7 @@ from needlesim.scene import Scene
 from needlesim.task import PAPER_TASK
 
 __all__ = ["StepCollision", "advance", "check_step", "check_step_exempt", "step_collides", "step_collides_exempt",
-           "children_collide",
+           "children_collide", "capsule_collides", "start_inside",
            "NO_COLLISION"]
 
 _BISECTION_TOLERANCE = 1e-4
@@ -154,13 +154,23 @@ def children_collide(scene: Scene, pose: Pose, ends: np.ndarray, length: float, 
     step's swept capsule (no input checks: the caller holds validated state)."""
     if _start_inside(scene, pose) is not None:
         return np.ones(ends.shape[0], dtype=bool)
-    start = pose.position
-    hits = np.zeros(ends.shape[0], dtype=bool)
-    for i, end in enumerate(ends):
-        padding = _padding(needle_radius, length, float(kappas[i]))
-        probe = CapsuleProbe.for_scene(scene, padding, float(np.linalg.norm(end - start)))
-        hits[i] = _segment_touches(scene, start, end, padding, scene.obstacles, probe) is not None
-    return hits
+    return np.array([capsule_collides(scene, pose.position, end, _padding(needle_radius, length, float(kappa)))
+                     for end, kappa in zip(ends, kappas)], dtype=bool)
+
+
+def capsule_collides(scene: Scene, start: np.ndarray, end: np.ndarray, radius: float) -> bool:
+    """Whether the capsule of ``radius`` mm around the segment ``start`` -> ``end`` (mm)
+    touches an obstacle surface (the swept test of :func:`step_collides`, without the
+    start's obstacle-voxel test). A capsule that holds several steps' arcs proves them all
+    free at once when it touches nothing."""
+    probe = CapsuleProbe.for_scene(scene, radius, float(np.linalg.norm(end - start)))
+    return _segment_touches(scene, start, end, radius, scene.obstacles, probe) is not None
+
+
+def start_inside(scene: Scene, pose: Pose) -> bool:
+    """Whether a step from ``pose`` starts in an obstacle voxel (occupancy > 0.5): every
+    step from it then collides (:func:`step_collides`)."""
+    return _start_inside(scene, pose) is not None
 
 
 def _start_inside(scene: Scene, pose: Pose) -> str | None:

@@ -441,10 +441,12 @@ I_ROLLS, I_DUTIES = 5, 6
 I_RCS_SIZE = 7
 # Int state of the rcs kernel.
 R_PHASE, R_SIZE, R_HEAP, R_HASHED, R_PENDING, R_EXPANDING, R_BEST_NODE, R_EXPANSIONS, R_BUDGET = range(9)
-R_EXACT, R_CLEARED, R_PROPAGATIONS, R_REOPENED, R_HITS = 9, 10, 11, 12, 13
-R_LEN = 14
-BUDGET = 3
-"""Return code of :func:`rcs_search`: ``state[R_EXPANSIONS]`` reached ``state[R_BUDGET]``; call again."""
+R_EXACT, R_CLEARED, R_PROPAGATIONS, R_REOPENED, R_HITS, R_FIRST_CHILD, R_UNION_FREED = 9, 10, 11, 12, 13, 14, 15
+R_LEN = 16
+BUDGET, NEED_UNION = 3, 4
+"""Return codes of :func:`rcs_search`: ``state[R_EXPANSIONS]`` reached ``state[R_BUDGET]`` (call
+again); the children of ``state[R_EXPANDING]`` from ``state[R_FIRST_CHILD]`` need the union
+capsule test (write its verdict into ``p_free[0]``, call again)."""
 
 
 def cone_reachable(pos, quat, depth, fp):
@@ -468,6 +470,41 @@ def cone_reachable(pos, quat, depth, fp):
     theta = math.acos(min(max((ox * hx + oy * hy + oz * hz) / d, -1.0), 1.0))
     spread = math.acos(min(math.sin(x) / x, 1.0))
     return theta - math.asin(fp[F_RADIUS] / d) <= spread + 1e-9
+
+
+def in_obstacle_voxel(crop, low, shape, inv, ids, x, y, z):
+    """Whether a point's occupancy of some obstacle label exceeds 0.5 (``Scene.occupancy_at_point``'s
+    trilinear sum over the 8 voxels around it, with a 1e-9 margin): the validator's test of a
+    step's start and of the tip's end. ``crop`` is the scene's label box from voxel ``low``,
+    ``shape`` the volume's, ``inv`` (3, 4) its mm -> voxel map, ``ids`` the obstacle labels."""
+    c0 = inv[0, 0] * x + inv[0, 1] * y + inv[0, 2] * z + inv[0, 3]
+    c1 = inv[1, 0] * x + inv[1, 1] * y + inv[1, 2] * z + inv[1, 3]
+    c2 = inv[2, 0] * x + inv[2, 1] * y + inv[2, 2] * z + inv[2, 3]
+    b0, b1, b2 = math.floor(c0), math.floor(c1), math.floor(c2)
+    f0, f1, f2 = c0 - b0, c1 - b1, c2 - b2
+    for label in ids:
+        total = 0.0
+        for di in range(2):
+            i = int(b0) + di
+            if i < 0 or i >= shape[0]:
+                continue
+            wi = f0 if di else 1.0 - f0
+            for dj in range(2):
+                j = int(b1) + dj
+                if j < 0 or j >= shape[1]:
+                    continue
+                wj = wi * (f1 if dj else 1.0 - f1)
+                for dk in range(2):
+                    k = int(b2) + dk
+                    if k < 0 or k >= shape[2]:
+                        continue
+                    li, lj, lk = i - low[0], j - low[1], k - low[2]
+                    if 0 <= li < crop.shape[0] and 0 <= lj < crop.shape[1] and 0 <= lk < crop.shape[2]:
+                        if crop[li, lj, lk] == label:
+                            total += wj * (f2 if dk else 1.0 - f2)
+        if total > 0.5 + 1e-9:
+            return True
+    return False
 
 
 def cell_key(pos, quat, fp):
@@ -535,14 +572,15 @@ def heap_pop(hf, hn, count):
     return count
 
 
-def rcs_search(positions, quaternions, parents, rolls, kappas, depths, costs, clearances, keys, checked,
-               hf, hn, hkeys, hvals, flat, gf, gi, aff, fwd, fp, ip, best, state, p_free):
+def rcs_search(positions, quaternions, parents, rolls, kappas, depths, costs, clearances, keys, checked, union,
+               hf, hn, hkeys, hvals, flat, gf, gi, aff, fwd, crop, low, shape, inv, ids, fp, ip, best, state, p_free):
     """Resolution-complete best-first search over the control lattice (``rcs``), resumable.
 
     Pops the open node of least ``cost + weight * max(0, distance to target - radius)`` and
     expands it with every lattice control (``ip[I_ROLLS]`` rolls from ``fp[F_ROLL_PHASE]``,
     x ``ip[I_DUTIES]`` duty cycles for the variable needle) plus the roll aimed at the target
-    centre. A child is kept when it stays in the box and can still reach the target (depth
+    centre. A child is kept when it stays in the box, does not end in an obstacle voxel
+    (:func:`in_obstacle_voxel`, the validator's rule), can still reach the target (depth
     turning torus, the chord cone of :func:`cone_reachable`), is cheaper than the best
     solution's bound, and no cheaper checked
     state holds its cell (:func:`cell_key`). Collision checking is lazy: a child the grid
@@ -551,9 +589,14 @@ def rcs_search(positions, quaternions, parents, rolls, kappas, depths, costs, cl
     chord point proves a hit without the exact check). A checked child inside the target
     sphere is a solution (not expanded).
 
+    When some children of a node are not proved free by the grid, the caller first tests one
+    capsule around the node's straight step that holds every child's arc (``union``: 0 not
+    tested, 1 free, 2 not free; NEED_UNION): if it touches nothing, all the children are
+    free at once; otherwise each is checked alone when popped.
+
     Returns DONE (the open list is empty: every lattice state was searched), NEED_EXACT (the
     caller checks the step into node ``state[R_EXPANDING]`` exactly, writes ``p_free[0]``,
-    calls again), IMPROVED (a cheaper solution, ``state[R_BEST_NODE]``) or BUDGET."""
+    calls again), NEED_UNION, IMPROVED (a cheaper solution, ``state[R_BEST_NODE]``) or BUDGET."""
     length, kappa_max, radius = fp[F_L], fp[F_KAPPA], fp[F_RADIUS]
     variable, torus = ip[I_VARIABLE] != 0, ip[I_TORUS] != 0
     n_rolls, n_duties = ip[I_ROLLS], ip[I_DUTIES]
@@ -561,6 +604,36 @@ def rcs_search(positions, quaternions, parents, rolls, kappas, depths, costs, cl
     out = np.empty(2)
     while True:
         node = -1
+        if state[R_PHASE] == 3:
+            state[R_PHASE] = 2
+            return NEED_UNION
+        if state[R_PHASE] == 2:  # the union capsule's verdict on a node's children
+            state[R_PHASE] = 0
+            parent = state[R_EXPANDING]
+            union[parent] = 1 if p_free[0] else 2
+            improved = False
+            if p_free[0]:
+                for child in range(state[R_FIRST_CHILD], state[R_SIZE]):
+                    if checked[child]:
+                        continue
+                    slot = hash_slot(hkeys, keys[child])
+                    if hkeys[slot] == keys[child] and costs[hvals[slot]] <= costs[child]:
+                        continue  # stays unchecked: skipped when popped
+                    if hkeys[slot] == keys[child]:
+                        state[R_REOPENED] += 1
+                    else:
+                        state[R_HASHED] += 1
+                    hkeys[slot], hvals[slot] = keys[child], child
+                    checked[child] = True
+                    state[R_UNION_FREED] += 1
+                    dx, dy, dz = positions[child, 0] - tx, positions[child, 1] - ty, positions[child, 2] - tz
+                    if math.sqrt(dx * dx + dy * dy + dz * dz) <= radius and costs[child] < best[0]:
+                        best[0] = costs[child]
+                        state[R_BEST_NODE] = child
+                        improved = True
+            if improved:
+                return IMPROVED
+            continue
         if state[R_PHASE] == 1:  # the exact verdict on a popped node
             state[R_PHASE] = 0
             candidate = state[R_EXPANDING]
@@ -592,8 +665,8 @@ def rcs_search(positions, quaternions, parents, rolls, kappas, depths, costs, cl
                     continue
                 slot = hash_slot(hkeys, keys[candidate])
                 if checked[candidate]:
-                    if hvals[slot] != candidate:
-                        continue  # a cheaper state of its cell came later
+                    if hvals[slot] != candidate or distance <= radius:
+                        continue  # a cheaper state of its cell came later, or a solution
                     node = candidate
                     break
                 if hkeys[slot] == keys[candidate] and costs[hvals[slot]] <= costs[candidate]:
@@ -611,6 +684,8 @@ def rcs_search(positions, quaternions, parents, rolls, kappas, depths, costs, cl
         distance2 = lx * lx + ly * ly + lz * lz
         aimed_duty = min(max(2.0 * math.hypot(lx, ly) / max(distance2, 1e-12) / kappa_max, 0.0), 1.0)
         improved = False
+        first = state[R_SIZE]
+        uncertain = False
         total = 1 + (n_rolls * (n_duties - 1) + 1 if variable else n_rolls)
         for c in range(total):
             if c == 0:
@@ -629,6 +704,9 @@ def rcs_search(positions, quaternions, parents, rolls, kappas, depths, costs, cl
             if not reachable_one(positions[size], quaternions[size], depths[node] + 1, fp, torus):
                 continue
             if not cone_reachable(positions[size], quaternions[size], depths[node] + 1, fp):
+                continue
+            if in_obstacle_voxel(crop, low, shape, inv, ids, positions[size, 0], positions[size, 1], positions[size, 2]):
+                state[R_HITS] += 1  # the validator rejects a step ending in an obstacle voxel
                 continue
             free = grid_step(flat, gf, gi, aff, fwd, positions[node], positions[size], kappa, fp, out)
             if not free and min(out[0], out[1]) < fp[F_INSIDE]:
@@ -660,14 +738,23 @@ def rcs_search(positions, quaternions, parents, rolls, kappas, depths, costs, cl
                         state[R_BEST_NODE] = size
                         improved = True
                     continue
+            else:
+                uncertain = True
             h = max(distance - radius, 0.0)
             state[R_HEAP] = heap_push(hf, hn, state[R_HEAP], cost + fp[F_WEIGHT] * h, size)
+        if uncertain and union[node] == 0 and fp[F_EXEMPTION] <= 0.0:
+            state[R_EXPANDING], state[R_FIRST_CHILD] = node, first
+            if improved:
+                state[R_PHASE] = 3  # the union test is asked for on the next call
+                return IMPROVED
+            state[R_PHASE] = 2
+            return NEED_UNION
         if improved:
             return IMPROVED
 
 
 _KERNELS = ("grid_value", "step_one", "heading_of", "to_local", "reachable_one", "grid_step", "step_penalty",
-            "arc_choose", "choose_controls", "grow_extend", "cone_reachable", "cell_key", "hash_slot",
+            "arc_choose", "choose_controls", "grow_extend", "cone_reachable", "in_obstacle_voxel", "cell_key", "hash_slot",
             "heap_push", "heap_pop",
             "rcs_search")
 
@@ -750,8 +837,10 @@ def _warm(k: Kernels) -> None:
     hkeys[slot], hvals[slot] = keys[0], 0
     rstate = np.zeros(R_LEN, np.int64)
     rstate[R_SIZE], rstate[R_HEAP], rstate[R_BUDGET] = 1, 1, 1
-    k.rcs_search(*tree[:8], keys, np.ones(cap, bool), hf, hn, hkeys, hvals, *grid, rfp, rip, np.array([np.inf]),
-                 rstate, np.zeros(1, bool))
+    labels = (np.zeros((2, 2, 2), np.uint8), np.zeros(3, np.int64), np.array([4, 4, 4], np.int64), np.eye(3, 4),
+              np.array([1, 2], np.int64))
+    k.rcs_search(*tree[:8], keys, np.ones(cap, bool), np.zeros(cap, np.int8), hf, hn, hkeys, hvals, *grid, *labels,
+                 rfp, rip, np.array([np.inf]), rstate, np.zeros(1, bool))
 
 
 @functools.lru_cache(maxsize=None)

@@ -49,9 +49,10 @@ from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
-from needlesim.collision import children_collide, step_collides_exempt
+from needlesim.collision import capsule_collides, children_collide, start_inside, step_collides_exempt
 from needlesim.env.clearance import GridClearance
-from needlesim.kinematics import Pose, sagitta
+from needlesim.labels import LABEL_IDS
+from needlesim.kinematics import Pose, sagitta, tip_direction
 from needlesim.needle import NEEDLE_KINDS, NeedleModel, check_exemption
 from needlesim.plan import Plan
 from needlesim.planners import kernels as kn
@@ -215,6 +216,17 @@ class RCSPlanner:
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 
 
+def label_pack(scene: "Scene") -> tuple[np.ndarray, ...]:
+    """The scene's label box for :func:`kernels.in_obstacle_voxel`: (crop, low voxel, volume
+    shape, mm -> voxel (3, 4), obstacle label ids)."""
+    labels = scene._labels  # the CroppedVolume behind Scene.occupancy_at_point
+    ids = np.array([LABEL_IDS[name] for name in scene.obstacles], dtype=np.int64)
+    # a writable copy, cached: numba compiles read-only arrays as another type
+    crop = scene.cached(("kernel_label_crop",), lambda: np.array(labels.crop, dtype=np.uint8))
+    return (crop, np.asarray(labels.low, np.int64), np.asarray(labels.shape, np.int64),
+            np.ascontiguousarray(scene.inverse_affine[:3], dtype=np.float64), ids)
+
+
 def inside_threshold(scene: "Scene", grid: Any, start: Pose, config: RCSConfig) -> float:
     """Grid value (mm) below which a chord point is certainly inside an obstacle's mesh, so a
     step from a node outside every mesh to it certainly collides; -inf (never) when the start
@@ -243,6 +255,7 @@ class _Levels:
                  pack: kn.GridPack, inside: float) -> None:
         self.scene, self.config, self.start, self.target, self.kernels = scene, config, start, target, kernels
         self.grid_args = (pack.flat, pack.floats, pack.ints, pack.affine, pack.forward)
+        self.label_args = label_pack(scene)
         low, high = sampling_bounds(scene, start.position, target, 1e6)  # the volume
         bulge = sagitta(config.step_length, config.kappa)
         fp = np.zeros(kn.F_RCS_SIZE)
@@ -261,7 +274,8 @@ class _Levels:
         self.best = np.array([math.inf])
         self.path: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.history: list[list[float]] = []
-        self.counts = {"expansions": 0, "propagations": 0, "grid_cleared": 0, "exact_checks": 0, "grid_hits": 0}
+        self.counts = {"expansions": 0, "propagations": 0, "grid_cleared": 0, "exact_checks": 0, "grid_hits": 0,
+                       "union_checks": 0, "union_cleared": 0}
 
     def run(self) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray] | None, dict[str, Any]]:
         """Search level after level until the time limit or the last level is finished."""
@@ -308,9 +322,13 @@ class _Levels:
             if state[kn.R_PHASE] == 0:
                 state[kn.R_BUDGET] = state[kn.R_EXPANSIONS] + budget
             code = kernels.rcs_search(*arrays.nodes, arrays.hf, arrays.hn, arrays.hkeys, arrays.hvals,
-                                      *self.grid_args, fp, ip, self.best, state, arrays.free)
+                                      *self.grid_args, *self.label_args, fp, ip, self.best, state, arrays.free)
             if code == kn.NEED_EXACT:
                 arrays.free[0] = self._step_free(arrays, int(state[kn.R_EXPANDING]))
+            elif code == kn.NEED_UNION:
+                self.counts["union_checks"] += 1
+                arrays.free[0] = self._children_free(arrays, int(state[kn.R_EXPANDING]),
+                                                     int(state[kn.R_FIRST_CHILD]), int(state[kn.R_SIZE]))
             elif code == kn.IMPROVED:
                 self._record(arrays, int(state[kn.R_BEST_NODE]))
                 budget = config.budget
@@ -318,7 +336,8 @@ class _Levels:
                 outcome = "exhausted" if self.path is None else "solved"
                 break
         for key, index in (("expansions", kn.R_EXPANSIONS), ("propagations", kn.R_PROPAGATIONS),
-                           ("grid_cleared", kn.R_CLEARED), ("exact_checks", kn.R_EXACT), ("grid_hits", kn.R_HITS)):
+                           ("grid_cleared", kn.R_CLEARED), ("exact_checks", kn.R_EXACT), ("grid_hits", kn.R_HITS),
+                           ("union_cleared", kn.R_UNION_FREED)):
             self.counts[key] += int(state[index])
         return outcome, int(state[kn.R_SIZE]), int(state[kn.R_EXPANSIONS]), time.perf_counter() - began
 
@@ -336,6 +355,21 @@ class _Levels:
         return not children_collide(self.scene, pose, positions[node:node + 1], config.step_length,
                                     kappas[node:node + 1], config.needle_radius)[0]
 
+    def _children_free(self, arrays: "_SearchArrays", node: int, first: int, stop: int) -> bool:
+        """Whether one capsule proves every child ``first .. stop-1`` of ``node`` free: around
+        the node's straight step, radius needle radius + sagitta + the children's largest end
+        offset from the straight step's end (each child's chord lies within that offset of the
+        straight chord, its arc within the sagitta of its chord)."""
+        config = self.config
+        positions, quaternions = arrays.nodes[0], arrays.nodes[1]
+        pose = Pose.unchecked(positions[node].copy(), quaternions[node].copy())
+        if start_inside(self.scene, pose):
+            return False
+        straight = pose.position + config.step_length * tip_direction(pose)
+        offset = float(np.max(np.linalg.norm(positions[first:stop] - straight, axis=1))) if stop > first else 0.0
+        radius = config.needle_radius + sagitta(config.step_length, config.kappa) + offset + 1e-9
+        return not capsule_collides(self.scene, pose.position, straight, radius)
+
     def _record(self, arrays: "_SearchArrays", node: int) -> None:
         """Keep the path to ``node`` (a cheaper solution) and note it in the history."""
         positions, quaternions, parents, rolls, kappas, depths, costs, clearances = arrays.nodes[:8]
@@ -351,12 +385,13 @@ class _Levels:
 
 class _SearchArrays:
     """Growable arrays of one level's search: nodes (position, quaternion, parent, roll,
-    curvature, depth, cost, clearance, cell key, checked), heap and cell table."""
+    curvature, depth, cost, clearance, cell key, checked, union test), heap and cell table."""
 
     def __init__(self, capacity: int) -> None:
         self.nodes = [np.zeros((capacity, 3)), np.zeros((capacity, 4)), np.full(capacity, -1, np.int64),
                       np.zeros(capacity), np.zeros(capacity), np.zeros(capacity, np.int64), np.zeros(capacity),
-                      np.zeros(capacity), np.zeros(capacity, np.int64), np.zeros(capacity, bool)]
+                      np.zeros(capacity), np.zeros(capacity, np.int64), np.zeros(capacity, bool),
+                      np.zeros(capacity, np.int8)]
         self.hf, self.hn = np.zeros(capacity), np.zeros(capacity, np.int64)
         self.hkeys, self.hvals = np.full(4 * capacity, -1, np.int64), np.zeros(4 * capacity, np.int64)
         self.free = np.zeros(1, bool)
