@@ -15,29 +15,7 @@ import pytest
 from needlesim import distance
 from needlesim.cli import main
 from needlesim.scene import Scene
-from needlesim.synthetic import toy_scene
-
-
-@pytest.fixture(scope="module")
-def toy() -> Scene:
-    return toy_scene(seed=0)
-
-
-@pytest.fixture(scope="module")
-def toy_path(toy: Scene, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return toy.save(tmp_path_factory.mktemp("scenes") / "toy.npz")
-
-
-def arrays(path: Path) -> dict[str, np.ndarray]:
-    with np.load(path, allow_pickle=False) as data:
-        return {key: data[key] for key in data.files}
-
-
-def rewrite(path: Path, out: Path, **changes: np.ndarray) -> Path:
-    content = arrays(path)
-    content.update(changes)
-    np.savez_compressed(out, **content)
-    return out
+from scene_files import arrays, rewrite, toy, toy_path  # noqa: F401 - toy, toy_path are fixtures
 
 
 def one_error_line(capsys: pytest.CaptureFixture[str], *words: str) -> str:
