@@ -89,6 +89,8 @@ def cli_output(argv: list[str]) -> tuple[int, str, str]:
             code = main(argv)
         except SystemExit as exit_:
             code = int(exit_.code or 0)
+        except Exception as error:  # noqa: BLE001 - escaping main() means the user sees a traceback
+            raise RuntimeError(f"traceback: {type(error).__name__}: {error}") from None
     text = err.getvalue()
     if "Traceback" in text:
         raise RuntimeError(f"traceback printed: {text[-300:]}")
@@ -125,6 +127,8 @@ def training_cli(argv: list[str]) -> int:
             if exit_.code == 2 and "error" in err.getvalue():
                 raise CleanExit(err.getvalue().strip().splitlines()[-1]) from None
             raise
+        except Exception as error:  # noqa: BLE001 - escaping main() means the user sees a traceback
+            raise RuntimeError(f"traceback: {type(error).__name__}: {error}") from None
     if "Traceback" in err.getvalue():
         raise RuntimeError(f"traceback printed: {err.getvalue()[-300:]}")
     if code == 2 and "error" in err.getvalue():
@@ -622,7 +626,9 @@ def _(work: Path) -> None:
 def _(work: Path) -> None:
     from needlesim.models import check_model_file
 
-    with zipfile.ZipFile(REPO / "models" / "sac" / "model.zip") as source, zipfile.ZipFile(work / "noweights.zip", "w") as out:
+    from needlesim.data import model_dir
+
+    with zipfile.ZipFile(model_dir("sac") / "model.zip") as source, zipfile.ZipFile(work / "noweights.zip", "w") as out:
         for name in source.namelist():
             if name != "policy.pth":
                 out.writestr(name, source.read(name))

@@ -39,6 +39,7 @@ def baseline_module(revision: str):  # noqa: ANN201
     path.write_text(source)
     spec = importlib.util.spec_from_file_location("baseline_scene_checks", path)
     module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    sys.modules[spec.name] = module  # dataclasses look their module up there
     spec.loader.exec_module(module)  # type: ignore[union-attr]
     return module
 

@@ -20,6 +20,7 @@ __all__ = [
     "MAX_ORBIT_FRAMES",
     "MAX_STARTS_PER_SCENE",
     "MAX_SUBJECTS",
+    "MAX_TIME_LIMIT_S",
     "MAX_VIDEO_FRAMES",
     "MAX_VIDEO_SIDE",
     "available_memory",
@@ -49,6 +50,9 @@ MAX_STARTS_PER_SCENE = 100_000
 
 MAX_CANDIDATES = 100_000
 """Most candidate entries of an entry search (the default is 64)."""
+
+MAX_TIME_LIMIT_S = 86_400.0
+"""Longest planning time limit per plan (s): a day (OMPL's default is 20 s)."""
 
 MEMINFO = "/proc/meminfo"
 

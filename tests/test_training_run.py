@@ -211,7 +211,7 @@ def test_load_model_reports_space_mismatch(sac_run: Path, scenes: dict[str, Path
     ("algo", "argv", "message"),
     [
         ("sac", ["--timesteps", "-5"], "--timesteps must be a positive integer"),
-        ("sac", ["--n-envs", "0"], "--n-envs must be a positive integer"),
+        ("sac", ["--n-envs", "0"], "--n-envs: 0 is out of range: must be an integer in [1, 256]"),
         ("sac", ["--scenes", "/nonexistent/scene.npz"], "--scenes: scene path /nonexistent/scene.npz does not exist"),
         ("sac", ["--set", "bogus_key=1"], "unknown option 'bogus_key' for SAC"),
         ("sac", ["--observation", "telepathy"], "--observation"),

@@ -20,7 +20,8 @@ def _add_pipeline_options(parser: argparse.ArgumentParser) -> None:
                        help="MRA to T1: 'world' = resample through both scanner affines, 'origin' = the paper's affine "
                             "correction (T1 origin given to the MRA); a difference over 2 mm is reported (default: %(default)s)")
     group.add_argument("--overlap", type=float, default=0.9, help="tumor placement: required overlap with the T1 > 0 mask (default: %(default)s)")
-    group.add_argument("--max-tries", type=int, default=2000, help="tumor placement tries before giving up (default: %(default)s)")
+    group.add_argument("--max-tries", type=bounded_int(1, 1_000_000), default=2000,
+                       help="tumor placement tries before giving up, 1-1,000,000 (default: %(default)s)")
     group.add_argument("--tumor-outside-brain", action="store_true",
                        help="accept placements with solid-tumor voxels outside the brain mask (the paper's rule only; "
                             "by default they are rejected and redrawn)")

@@ -38,8 +38,8 @@ from pathlib import Path
 from typing import Any
 from dataclasses import asdict
 from needlesim import __version__
-from needlesim.commandline import bounded_int
-from needlesim.limits import MAX_CANDIDATES, MAX_STARTS_PER_SCENE, check_memory
+from needlesim.commandline import bounded_float, bounded_int
+from needlesim.limits import MAX_CANDIDATES, MAX_STARTS_PER_SCENE, MAX_TIME_LIMIT_S, check_memory
 import numpy
 
 log = logging.getLogger(__name__)
@@ -75,7 +75,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--starts-per-scene", type=bounded_int(1, MAX_STARTS_PER_SCENE), default=None, metavar="N",
                         help=f"start points per scene, the same for every planner, 1-{MAX_STARTS_PER_SCENE:,} "
                              "(default 10, paper)")
-    parser.add_argument("--rrt-time-limit", type=float, default=None, metavar="S",
+    parser.add_argument("--rrt-time-limit", type=bounded_float(0.0, MAX_TIME_LIMIT_S, low_open=True), default=None,
+                        metavar="S",
                         help="time limit per plan of the OMPL planners, s (default: OMPLConfig's)")
     parser.add_argument("--planner-option", action="append", default=[], metavar="NAME.KEY=VALUE",
                         help="extra planner config field, e.g. sac.model_path=models/sac.zip; repeatable")

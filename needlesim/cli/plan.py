@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from needlesim.atomic import check_output_file
-from needlesim.commandline import bounded_int
-from needlesim.limits import MAX_CANDIDATES
+from needlesim.commandline import bounded_float, bounded_int
+from needlesim.limits import MAX_CANDIDATES, MAX_TIME_LIMIT_S
 from needlesim.planners.base import (
     OMPL_ALGORITHMS,
     PLANNER_NAMES,
@@ -76,7 +76,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "--out with .mrk.json, else plan-<planner>.mrk.json")
     parser.add_argument("--seed", type=int, default=0,
                         help="seed of the start draw and of the search planners (default 0)")
-    parser.add_argument("--time-limit", type=float, default=None,
+    parser.add_argument("--time-limit", type=bounded_float(0.0, MAX_TIME_LIMIT_S, low_open=True), default=None,
                         help=f"time limit per plan in s for {'/'.join(_SEARCH_ALGORITHMS)} (default: OMPLConfig's "
                         "20 s, SamplingConfig's 1 s)")
     _add_needle_options(parser)
@@ -105,11 +105,12 @@ def _register_entry_map(subparsers: argparse._SubParsersAction) -> None:
                         help="cone of insertion directions around inferior for the planner's search, degrees")
     parser.add_argument("--candidates", type=bounded_int(1, MAX_CANDIDATES), default=64, metavar="K",
                         help=f"candidates of the search, 1-{MAX_CANDIDATES:,} (default 64)")
-    parser.add_argument("--grid", type=float, default=3.0, metavar="MM", help="oracle grid spacing, mm (default 3)")
+    parser.add_argument("--grid", type=bounded_float(0.5, 100.0), default=3.0, metavar="MM",
+                        help="oracle grid spacing, 0.5-100 mm (default 3)")
     parser.add_argument("--target", nargs=3, type=float, metavar=("X", "Y", "Z"),
                         help="target centre in mm (default: the scene's 'target' landmark)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the OMPL planners (default 0)")
-    parser.add_argument("--time-limit", type=float, default=None,
+    parser.add_argument("--time-limit", type=bounded_float(0.0, MAX_TIME_LIMIT_S, low_open=True), default=None,
                         help=f"batch time limit in s for {'/'.join(OMPL_ALGORITHMS)} (default: OMPLConfig's 20 s)")
     parser.add_argument("--model", type=Path, default=None, help="model.zip of a policy planner")
     parser.add_argument("--needle-radius", type=float, default=None, help="needle radius in mm")

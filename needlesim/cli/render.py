@@ -125,7 +125,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "resampled onto the scene grid through its affine")
     slices.add_argument("--center", nargs=3, type=float, metavar=("X", "Y", "Z"),
                         help="point the slices pass through, scene mm (default: the target)")
-    slices.add_argument("--slab", type=float, default=4.0, help="slab (mm) within which a path is drawn solid")
+    slices.add_argument("--slab", type=bounded_float(0.0, 1000.0, low_open=True), default=4.0,
+                        help="slab (mm, at most 1000) within which a path is drawn solid")
     slices.set_defaults(func=_guarded(_slices))
 
 
@@ -139,7 +140,8 @@ def _add_view_options(parser: argparse.ArgumentParser) -> None:
                         help=f"frame height in pixels, 16-{MAX_VIDEO_SIDE} (default 480)")
     parser.add_argument("--max-triangles", type=int, default=100_000,
                         help="decimate the meshes to about this many triangles (default 100000; 0 keeps all)")
-    parser.add_argument("--zoom", type=float, default=1.0, help="move the camera closer (> 1) or away (< 1)")
+    parser.add_argument("--zoom", type=bounded_float(0.0, 100.0, low_open=True), default=1.0,
+                        help="move the camera closer (> 1) or away (< 1), at most 100")
     parser.add_argument("--no-brain", action="store_true", help="leave out the translucent brain surface")
     parser.add_argument("--no-clip", action="store_true",
                         help="keep obstacle parts outside the brain mask (default: clipped at the brain)")

@@ -22,6 +22,10 @@ log = logging.getLogger(__name__)
 
 MAX_THREADS = 256
 """Upper bound of ``--threads`` (torch refuses 0 and a negative count with a RuntimeError)."""
+MAX_ENVS = 256
+"""Upper bound of ``--n-envs`` (each environment holds its scenes' grids)."""
+MAX_VIDEO_EPISODES = 100
+"""Upper bound of ``--video-episodes``."""
 
 SECURITY_NOTE = ("Only load models you trust: SB3 .zip files carry pickled Python objects that run "
                  "code when loaded.")
@@ -58,7 +62,8 @@ def build_parser(algo: str) -> argparse.ArgumentParser:
                    help="observation mode of the env: paper (7-D pose), goal (+ target in tip frame, distance), "
                         "clearance (+ clearance probes), full (default: the config's, 'goal')")
     p.add_argument("--seed", type=int, default=0, help="random seed of torch, numpy, the envs and the action noise (default %(default)s)")
-    p.add_argument("--n-envs", type=int, default=None, help="parallel environments in one DummyVecEnv (default: the config's)")
+    p.add_argument("--n-envs", type=bounded_int(1, MAX_ENVS), default=None,
+                   help=f"parallel environments in one DummyVecEnv, 1-{MAX_ENVS} (default: the config's)")
     p.add_argument("--out", type=Path, default=None,
                    help="run folder (default: runs/<algo>/<date-time>-seed<seed>)")
     p.add_argument("--device", default="cpu", help="torch device: cpu, cuda, auto (default %(default)s)")
@@ -75,7 +80,9 @@ def build_parser(algo: str) -> argparse.ArgumentParser:
         p.add_argument("--her", action="store_true",
                        help="Hindsight Experience Replay (SB3 HerReplayBuffer) on the goal-conditioned env")
     p.add_argument("--checkpoint-freq", type=int, default=10_000, help="save a checkpoint every N steps (default %(default)s)")
-    p.add_argument("--video-episodes", type=int, default=3, help="held-out episodes rendered to <out>/videos/*.mp4 (0: no video; default %(default)s)")
+    p.add_argument("--video-episodes", type=bounded_int(0, MAX_VIDEO_EPISODES), default=3,
+                   help=f"held-out episodes rendered to <out>/videos/*.mp4, 0-{MAX_VIDEO_EPISODES} (0: no video; "
+                        "default %(default)s)")
     return p
 
 
