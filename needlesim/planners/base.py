@@ -43,6 +43,7 @@ __all__ = [
     "POLICY_ALGORITHMS",
     "POLICY_PLANNERS",
     "SAMPLED_POLICY_PLANNERS",
+    "SEARCH_POLICY_PLANNERS",
     "DEFAULT_POLICY_SAMPLES",
     "DEFAULT_POLICY_TEMPERATURE",
     "OMPL_ALGORITHMS",
@@ -81,13 +82,23 @@ DEFAULT_POLICY_TEMPERATURE = {"sac": 3.0, "ppo": 4.0, "ddpg": 3.0}
 """``PolicyConfig.temperature`` of the ``<algo>-sampled`` planners, chosen on the cohort's
 train split for the shipped models (benchmarks/results/policy_sampling.md)."""
 
-POLICY_PLANNERS = POLICY_ALGORITHMS + SAMPLED_POLICY_PLANNERS
+SEARCH_POLICY_PLANNERS = tuple(f"{algo}-search" for algo in POLICY_ALGORITHMS)
+"""Policy-guided search (:mod:`needlesim.planners.search`): the policy's rollouts as proposals,
+its critic ranking the nodes to branch from, fastrrt as the fallback (not in the paper)."""
+
+POLICY_PLANNERS = POLICY_ALGORITHMS + SAMPLED_POLICY_PLANNERS + SEARCH_POLICY_PLANNERS
 """Every planner name that rolls out a trained policy."""
 
 SAMPLING_ALGORITHMS = ("fastrrt", "aorrt")
 """Batched numpy sampling planners (:mod:`needlesim.planners.sampling`)."""
 
-PLANNER_NAMES = OMPL_ALGORITHMS + POLICY_PLANNERS + ("straight",) + SAMPLING_ALGORITHMS
+RESOLUTION_ALGORITHMS = ("rcs",)
+"""Resolution-complete search over the control lattice (:mod:`needlesim.planners.rcs`)."""
+
+SEARCH_ALGORITHMS = SAMPLING_ALGORITHMS + RESOLUTION_ALGORITHMS
+"""The numeric search planners with a needle model (``needle``) and their own 1 s time limit."""
+
+PLANNER_NAMES = OMPL_ALGORITHMS + POLICY_PLANNERS + ("straight",) + SEARCH_ALGORITHMS
 """Every name :func:`needlesim.planners.make_planner` accepts."""
 
 
@@ -263,7 +274,7 @@ def no_plan(
 
 def finish_plan(
     scene: "Scene", plan: Plan, *, needle_radius: float, max_insertion: float, status: str | None = None,
-    entry_exemption: float = 0.0,
+    entry_exemption: float = 0.0, tissue_model: Any = "uniform",
 ) -> Plan:
     """Validate ``plan`` from scratch and return it with the verdict recorded.
 
@@ -271,13 +282,13 @@ def finish_plan(
     failed validation gets the failure as its status (``"collision"``, ``"out_of_bounds"``,
     ``"max_depth"``); ``info["validation"]`` holds the result. ``status`` (optional) is the
     planner's own status for a plan that did not reach the target. ``entry_exemption``
-    (mm) is passed to the validator. A target centre inside an obstacle is flagged as
+    (mm) and ``tissue_model`` are passed to the validator. A target centre inside an obstacle is flagged as
     ``info["target_obstacle"]`` (the obstacle's name).
     """
     from needlesim.validation import validate_plan  # lazy: FCL/trimesh, see the module docstring
 
     result = validate_plan(scene, plan, needle_radius=needle_radius, max_insertion=max_insertion,
-                           entry_exemption=entry_exemption)
+                           entry_exemption=entry_exemption, tissue_model=tissue_model)
     info = dict(plan.info)
     info["validation"] = result.to_dict()
     if bool(scene.inside_volume(plan.target)[0]):

@@ -38,8 +38,10 @@ sample also draws a cost bound ``c ~ U(0, c*)`` and its nearest node is chosen a
 candidates whose cost is at most ``c``; nodes (and new steps) whose cost plus the straight
 distance to the target sphere is at least ``c*`` are pruned. The cost of a path is its
 length plus a clearance penalty: every step costs ``step_length * (1 + clearance_weight *
-max(0, 1 - clearance / clearance_reference))``, clearance the grid estimate from the shaft
-surface. The best cost never increases (a solution replaces the best only when it is
+clearance_reference / (clearance_reference + max(clearance, 0)))``, clearance the grid
+estimate from the shaft surface: the penalty falls continuously with clearance (2 L at
+contact, 1.5 L at 5 mm, 1.2 L at 20 mm), so the cost is not quantised to whole steps and a
+clearer path of the same length is always cheaper. The best cost never increases (a solution replaces the best only when it is
 cheaper); ``plan.info["history"]`` lists every improvement.
 
 ``plan.info``: ``first_solution_time``, ``best_solution_time`` (s, from the start of the
@@ -77,6 +79,8 @@ from needlesim.planners.ompl import sampling_bounds
 from needlesim.plan import Plan
 from needlesim.task import PAPER_TASK
 from needlesim.env.clearance import GridClearance
+from needlesim.planners import kernels as kn
+from needlesim.tissue import resolve_tissue_model, tissue_curvature
 
 if TYPE_CHECKING:
     from needlesim.scene import Scene
@@ -116,10 +120,22 @@ class SamplingConfig:
             of reach) this many times is no longer expanded (0: never closed); this keeps a
             frontier stuck at an obstacle from absorbing every sample near it.
         clearance_weight: weight of the clearance penalty in aorrt's cost (0: length only).
-        clearance_reference: clearance (mm) above which a step is not penalised.
+        clearance_reference: clearance (mm) at which a step's penalty is half its value at
+            contact (``weight * ref / (ref + clearance)`` per mm of step).
         path_bias: aorrt only, once a solution exists: fraction of the non-goal samples drawn
             around the best path's nodes (Gaussian, one step length wide), the rest uniform.
         max_nodes: the search stops when the tree holds this many nodes.
+        compiled: run the inner loops as numba kernels (:mod:`needlesim.planners.kernels`);
+            False, numba missing or failing to build (a warning says so), or a tissue model
+            other than ``"uniform"`` runs the numpy path. Both give the same plans
+            (tests/test_kernels.py).
+        tissue_model: ``"uniform"`` (the paper: every step at ``kappa``), ``"labels"`` or a
+            table ``{class: curvature}``: each step bends at the curvature of the tissue at its
+            start (:mod:`needlesim.tissue`; ``kappa`` is then the largest, 1/R_min).
+        validate: re-check the found plan from scratch (:func:`needlesim.validation.validate_plan`,
+            recorded in ``plan.info["validation"]``; default). False returns the search's plan as
+            is, for replanning inside a control loop: every step of it already passed the
+            search's own collision test (the grid's proven-free balls or the exact swept check).
     """
 
     time_limit: float = 1.0
@@ -143,8 +159,14 @@ class SamplingConfig:
     clearance_reference: float = 5.0
     path_bias: float = 0.3
     max_nodes: int = 500_000
+    tissue_model: Any = "uniform"
+    validate: bool = True
+    compiled: bool = True
 
     def __post_init__(self) -> None:
+        if not isinstance(self.validate, bool):
+            raise ValueError(f"SamplingConfig.validate must be True or False, got {self.validate!r}")
+        resolve_tissue_model(self.tissue_model, self.kappa)  # raises on a bad model or table
         if self.needle not in NEEDLE_KINDS:
             raise ValueError(f"SamplingConfig.needle must be one of {NEEDLE_KINDS}, got {self.needle!r}")
         NeedleModel(self.needle, self.kappa, self.step_length)  # kappa > 0, step_length > 0
@@ -167,6 +189,8 @@ class SamplingConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"SamplingConfig.{name} must be an int >= 1, got {value!r}")
+        if not isinstance(self.compiled, bool):
+            raise ValueError(f"SamplingConfig.compiled must be a bool, got {self.compiled!r}")
         if self.seed is not None and (isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0):
             raise ValueError(f"SamplingConfig.seed must be None or an int >= 0, got {self.seed!r}")
 
@@ -301,6 +325,43 @@ def arc_distance(positions: np.ndarray, headings: np.ndarray, points: np.ndarray
     return length, curvature
 
 
+def search_problem(scene: "Scene", start: Any, target: Any, config: Any) -> tuple[Pose, np.ndarray, str | None]:
+    """(start pose, target centre, why there is nothing to search or None) for a search
+    planner's ``config`` (``target_radius``, ``max_insertion``, ``kappa``, ``needle_radius``,
+    ``entry_exemption``): the start's and target's checks of every planner, plus the entry
+    clearance rule."""
+    pose = resolve_start(start)
+    centre = resolve_target(scene, target)
+    problem = start_problem(scene, pose)
+    if problem is not None and config.entry_exemption > 0 and scene.inside_volume(pose.position)[0]:
+        problem = None  # the start lies in an obstacle voxel, but the entry is exempt
+    problem = problem or target_problem(scene, pose, centre, config.target_radius, config.max_insertion,
+                                        config.kappa)
+    if problem is None:
+        try:
+            check_entry_clearance(scene, pose.position, config.needle_radius, config.entry_exemption)
+        except ValueError as error:
+            problem = str(error)
+    return pose, centre, problem
+
+
+def kernel_context(scene: "Scene", grid: Any) -> "tuple[kn.Kernels, kn.GridPack] | None":
+    """The compiled kernels and the scene's packed grids (cached on the scene), or None when
+    the kernels are unavailable (numpy path; :func:`needlesim.planners.kernels.load_kernels`
+    warns). Called before a search's clock starts: compiling or loading the kernels is
+    set-up, like the scene's grids."""
+    kernels = kn.load_kernels()
+    if kernels is None:
+        return None
+    return kernels, scene_grid_pack(scene, grid)
+
+
+def scene_grid_pack(scene: "Scene", grid: Any) -> "kn.GridPack":
+    """The scene's clearance grids packed for the kernels (:func:`kernels.pack_grid`), cached on the scene."""
+    names = tuple(grid.names) if grid is not None else ()
+    return scene.cached(("kernel_grid_pack", names), lambda: kn.pack_grid(grid))
+
+
 class SamplingPlanner:
     """``fastrrt`` or ``aorrt`` (see the module docstring).
 
@@ -335,26 +396,17 @@ class SamplingPlanner:
     def _plan_one(self, scene: "Scene", start: Any, target: Any, rng: np.random.Generator) -> Plan:
         began = time.perf_counter()
         config = self.config
-        pose = resolve_start(start)
-        centre = resolve_target(scene, target)
+        pose, centre, problem = search_problem(scene, start, target, config)
         common = {"step_length": config.step_length, "kappa": config.kappa}
-        problem = start_problem(scene, pose)
-        if problem is not None and config.entry_exemption > 0 and scene.inside_volume(pose.position)[0]:
-            problem = None  # the start lies in an obstacle voxel, but the entry is exempt
-        problem = problem or target_problem(scene, pose, centre, config.target_radius, config.max_insertion,
-                                            config.kappa)
-        if problem is None:
-            try:
-                check_entry_clearance(scene, pose.position, config.needle_radius, config.entry_exemption)
-            except ValueError as error:
-                problem = str(error)
         if problem is not None:
             return no_plan(self.name, pose, centre, config.target_radius, problem,
                            computation_time=time.perf_counter() - began, info={"needle": config.needle}, **common)
         prepare_scene(scene, pose)
 
         grid = GridClearance(scene) if scene.obstacles else None
-        search = _Search(scene, config, pose, centre, rng, grid, anytime=self.algorithm == "aorrt")
+        uniform = resolve_tissue_model(config.tissue_model, config.kappa) is None  # the kernels bend at kappa
+        compiled = kernel_context(scene, grid) if config.compiled and uniform else None
+        search = _Search(scene, config, pose, centre, rng, grid, anytime=self.algorithm == "aorrt", compiled=compiled)
         node, info = search.run()
         elapsed = info.pop("elapsed")
         info.update({"algorithm": self.algorithm, "seed": config.seed, "time_limit": config.time_limit,
@@ -364,29 +416,22 @@ class SamplingPlanner:
             return no_plan(self.name, pose, centre, config.target_radius,
                            f"{self.algorithm} found no path in {elapsed:.3g} s ({info['nodes']} nodes)",
                            computation_time=elapsed, status="timeout", info=info, **common)
-        tree = search.tree
-        nodes = tree.path(node)
-        steps = nodes[1:]
-        poses = np.concatenate([tree.positions[nodes], tree.quaternions[nodes]], axis=1)
-        rolls = tree.rolls[steps].copy()
-        curvatures = tree.kappas[steps].copy() if config.needle == "variable" else None
-        info["distance_to_target"] = float(np.linalg.norm(poses[-1, :3] - centre))
-        plan = Plan(
-            poses=poses, actions=bevel_angles(rolls), rolls=rolls, target=centre, planner=self.name,
-            computation_time=elapsed, reached_target=True, status="reached",
-            target_radius=config.target_radius, info=info, curvatures=curvatures, **common,
-        )
+        plan = search.plan_of(node, self.name, elapsed, info)
+        if not config.validate:
+            return plan
         return finish_plan(scene, plan, needle_radius=config.needle_radius, max_insertion=config.max_insertion,
-                           entry_exemption=config.entry_exemption)
+                           entry_exemption=config.entry_exemption, tissue_model=config.tissue_model)
 
 
 class _Search:
     """One tree search (the state of a single plan)."""
 
     def __init__(self, scene: "Scene", config: SamplingConfig, start: Pose, target: np.ndarray,
-                 rng: np.random.Generator, grid: Any, *, anytime: bool) -> None:
+                 rng: np.random.Generator, grid: Any, *, anytime: bool,
+                 compiled: "tuple[kn.Kernels, kn.GridPack] | None" = None) -> None:
         self.scene, self.config, self.start, self.target, self.rng, self.grid = scene, config, start, target, rng, grid
         self.anytime = anytime
+        self.tissue = resolve_tissue_model(config.tissue_model, config.kappa)
         self.bounds = sampling_bounds(scene, start.position, target, config.bounds_margin)
         bulge = sagitta(config.step_length, config.kappa)
         self.inner = np.stack([self.bounds[0] + bulge, self.bounds[1] - bulge])
@@ -401,6 +446,38 @@ class _Search:
         self.best_node: int | None = None
         self.history: list[list[float]] = []
         self.counts = {"iterations": 0, "propagations": 0, "grid_cleared": 0, "exact_checks": 0}
+        self.compiled = compiled
+        if compiled is not None:
+            self._setup_kernels()
+
+    def add_nodes(self, positions: np.ndarray, quaternions: np.ndarray, parents: np.ndarray, rolls: np.ndarray,
+                  depths: np.ndarray, clearances: np.ndarray) -> np.ndarray:
+        """Seed the tree with steps found elsewhere (the policy-guided search's tree): (M, 3)
+        positions, (M, 4) orientations, parent node indices in this tree (M,), the roll before
+        each step (M,) rad, depths in steps (M,) and shaft clearances (M,) mm (the smallest
+        along the path). The steps must already be collision-free; each costs its length
+        (no clearance penalty). Returns their node indices."""
+        config = self.config
+        depths = np.asarray(depths, dtype=np.int64)
+        count = depths.size
+        return self.tree.add(positions, quaternions, parents, rolls, np.full(count, config.kappa), depths,
+                             depths * config.step_length, clearances, np.ones(count, dtype=bool))
+
+    def plan_of(self, node: int, name: str, elapsed: float, info: dict[str, Any]) -> Plan:
+        """The (not yet validated) plan of the tree path from the root to ``node``;
+        ``info`` gains ``distance_to_target``."""
+        config, tree = self.config, self.tree
+        nodes = tree.path(node)
+        steps = nodes[1:]
+        poses = np.concatenate([tree.positions[nodes], tree.quaternions[nodes]], axis=1)
+        rolls = tree.rolls[steps].copy()
+        curvatures = tree.kappas[steps].copy() if config.needle == "variable" or self.tissue is not None else None
+        info["distance_to_target"] = float(np.linalg.norm(poses[-1, :3] - self.target))
+        return Plan(
+            poses=poses, actions=bevel_angles(rolls), rolls=rolls, target=self.target, planner=name,
+            computation_time=elapsed, reached_target=True, status="reached", target_radius=config.target_radius,
+            info=info, curvatures=curvatures, step_length=config.step_length, kappa=config.kappa,
+        )
 
     # -- geometry ---------------------------------------------------------------
     def _grid_clearance(self, points: np.ndarray) -> np.ndarray:
@@ -532,6 +609,9 @@ class _Search:
     def iterate(self) -> None:
         """Grow the tree: one step toward each usable sample (best of the tried controls),
         then up to ``extend_steps - 1`` more aimed steps along each new branch."""
+        if self.compiled is not None:
+            self._iterate_compiled()
+            return
         config, tree = self.config, self.tree
         self.counts["iterations"] += 1
         samples, n_goal = self._samples(config.batch_size)
@@ -542,7 +622,7 @@ class _Search:
         rolls, duty = self._controls(parents, samples, needed)
         per = rolls.shape[1]
         flat_parents = np.repeat(parents, per)
-        kappas = (duty * config.kappa).reshape(-1)
+        kappas = self._tissue_kappas(flat_parents, (duty * config.kappa).reshape(-1))
         ends, quaternions = self._propagate(flat_parents, rolls.reshape(-1), kappas)
         gap = ends - np.repeat(samples, per, axis=0)
         score = np.einsum("pd,pd->p", gap, gap)
@@ -566,6 +646,115 @@ class _Search:
             # end one that beats a near-optimal first solution).
             self._extend(new, np.broadcast_to(self.target, new.shape[:1] + (3,)).copy(), self.max_steps)
 
+    # -- the compiled path (numba kernels; the same steps as the numpy methods above) -----
+    def _setup_kernels(self) -> None:
+        """Parameter vectors and the pending-step buffers of the kernels."""
+        config = self.config
+        fp = np.zeros(kn.F_SIZE)
+        fp[[kn.F_L, kn.F_KAPPA, kn.F_RADIUS, kn.F_MAX_INS, kn.F_NEEDLE_R, kn.F_ERROR, kn.F_EXEMPTION, kn.F_CW,
+            kn.F_CREF]] = (config.step_length, config.kappa, config.target_radius, config.max_insertion,
+                           config.needle_radius, self.error, config.entry_exemption, config.clearance_weight,
+                           config.clearance_reference)
+        fp[kn.F_INNER0:kn.F_INNER0 + 3], fp[kn.F_INNER1:kn.F_INNER1 + 3] = self.inner
+        fp[kn.F_TARGET:kn.F_TARGET + 3], fp[kn.F_START:kn.F_START + 3] = self.target, self.start.position
+        self.fp = fp
+        self.ip = np.array([config.needle == "variable", self.max_steps, self.use_torus, config.max_failures,
+                            self.anytime], dtype=np.int64)
+        n = config.batch_size
+        self.pending = (np.zeros(n, np.int64), np.zeros(n), np.zeros(n), np.zeros((n, 3)), np.zeros((n, 4)),
+                        np.zeros(n, np.int64), np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool),
+                        np.zeros((n, 2)))
+        self.branches, self.bsamples = np.zeros(n, np.int64), np.zeros((n, 3))
+        self.state = np.zeros(kn.S_LEN, np.int64)
+        self.best = np.array([math.inf])
+        pack = self.compiled[1]
+        self.grid_args = (pack.flat, pack.floats, pack.ints, pack.affine, pack.forward)
+
+    def _iterate_compiled(self) -> None:
+        """:meth:`iterate` on the kernels: the same random draws in the same order."""
+        config, tree, rng, kernels = self.config, self.tree, self.rng, self.compiled[0]
+        self.counts["iterations"] += 1
+        samples, n_goal = self._samples(config.batch_size)
+        groups = [(0, n_goal, config.goal_neighbours), (n_goal, samples.shape[0], config.neighbours)]
+        chosen = []
+        for a, b, k in groups:
+            if b <= a:
+                continue
+            near = np.ascontiguousarray(tree.candidates(samples[a:b], k), dtype=np.int64)
+            use_bounds = self.anytime and math.isfinite(self.best_cost)
+            bounds = rng.uniform(0.0, self.best_cost, size=b - a) if use_bounds else np.zeros(b - a)
+            out = (np.empty(b - a, np.int64), np.empty(b - a, np.int64), np.empty(b - a))
+            count = kernels.arc_choose(tree.positions, tree.quaternions, tree.open, tree.depths, tree.costs, near,
+                                       samples[a:b], config.kappa, self.max_steps, bounds, use_bounds, *out)
+            chosen.append((out[0][:count] + a, out[1][:count], out[2][:count]))
+        rows, parents, needed = (np.concatenate(arrays) for arrays in zip(*chosen))
+        if rows.size == 0:
+            return
+        samples = samples[rows]
+        count, per = parents.shape[0], config.controls_per_sample
+        rolls = rng.uniform(-math.pi, math.pi, size=(count, per))
+        duty = rng.random((count, per)) if config.needle == "variable" else np.ones((count, per))
+        pending = self.pending
+        kernels.choose_controls(tree.positions, tree.quaternions, tree.depths, parents, samples, needed, rolls, duty,
+                                self.fp, self.ip, *self.grid_args, *pending[:5])
+        self.counts["propagations"] += count * per
+        pending[5][:count] = np.arange(count)
+        self.bsamples[:count] = samples
+        state = self.state
+        state[kn.S_PHASE], state[kn.S_GIVEN], state[kn.S_PENDING] = 0, 1, count
+        state[kn.S_STEPS_LEFT], state[kn.S_BRANCHES] = config.extend_steps - 1, count
+        self._run_kernel()
+        new, samples = self.branches[: state[kn.S_BRANCHES]].copy(), self.bsamples[: state[kn.S_BRANCHES]].copy()
+        if not self.anytime:
+            toward_goal = np.linalg.norm(samples - self.target, axis=1) <= config.target_radius
+            if np.any(toward_goal):
+                self._extend_compiled(new[toward_goal], samples[toward_goal], self.max_steps)
+        elif new.size:
+            self._extend_compiled(new, np.broadcast_to(self.target, new.shape[:1] + (3,)), self.max_steps)
+
+    def _extend_compiled(self, new: np.ndarray, samples: np.ndarray, steps: int) -> None:
+        """:meth:`_extend` on the kernel."""
+        state = self.state
+        self.branches[: new.size], self.bsamples[: new.size] = new, samples
+        state[kn.S_PHASE], state[kn.S_GIVEN], state[kn.S_PENDING] = 0, 0, 0
+        state[kn.S_STEPS_LEFT], state[kn.S_BRANCHES] = steps, new.size
+        self._run_kernel()
+
+    def _run_kernel(self) -> None:
+        """Run the grow/extend kernel to the end: exact FCL checks of the steps the grid
+        cannot clear, and the history of every improvement, between its calls."""
+        config, tree, state, kernels = self.config, self.tree, self.state, self.compiled[0]
+        pending = self.pending
+        state[kn.S_SIZE] = tree.size
+        self.best[0] = self.best_cost
+        while True:
+            tree._grow(tree.size + max(int(state[kn.S_BRANCHES]), int(state[kn.S_PENDING]))
+                       * (int(state[kn.S_STEPS_LEFT]) + 2))
+            code = kernels.grow_extend(tree.positions, tree.quaternions, tree.parents, tree.rolls, tree.kappas,
+                                       tree.depths, tree.costs, tree.clearances, tree.open, tree.failures,
+                                       *self.grid_args, self.fp, self.ip, self.best, state, self.branches,
+                                       self.bsamples, *pending)
+            tree.size = int(state[kn.S_SIZE])
+            if code == kn.NEED_EXACT:
+                parents, rolls, kappas, free, need = pending[0], pending[1], pending[2], pending[7], pending[8]
+                for j in np.nonzero(need[: state[kn.S_PENDING]])[0]:
+                    parent = int(parents[j])
+                    pose = Pose.unchecked(tree.positions[parent].copy(), tree.quaternions[parent].copy())
+                    free[j] = not step_collides_exempt(self.scene, pose, float(rolls[j]), config.step_length,
+                                                       float(kappas[j]), config.needle_radius, self.start.position,
+                                                       config.entry_exemption)
+            elif code == kn.IMPROVED:
+                best = int(state[kn.S_IMPROVED_NODE])
+                self.best_cost, self.best_node = float(self.best[0]), best
+                self.history.append([time.perf_counter() - self.began, self.best_cost,
+                                     float(tree.depths[best] * config.step_length), float(tree.clearances[best])])
+            else:
+                break
+        for key, index in (("propagations", kn.S_PROPAGATIONS), ("grid_cleared", kn.S_GRID_CLEARED),
+                           ("exact_checks", kn.S_EXACT)):
+            self.counts[key] += int(state[index])
+            state[index] = 0
+
     def _extend(self, new: np.ndarray, samples: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
         """Grow each node of ``new`` up to ``steps`` aimed steps toward its sample; returns
         the branch ends still open and their samples."""
@@ -585,17 +774,28 @@ class _Search:
             rolls = np.arctan2(-local[:, 0], local[:, 1])
             kappas = (np.clip(needed / config.kappa, 0.0, 1.0) * config.kappa if config.needle == "variable"
                       else np.full(new.size, config.kappa))
+            kappas = self._tissue_kappas(new, kappas)
             ends, quaternions = self._propagate(new, rolls, kappas)
             new, kept = self._grow(new, rolls, kappas, ends, quaternions)
             samples = samples[kept]
         return new, samples
 
+    def _tissue_kappas(self, parents: np.ndarray, kappas: np.ndarray) -> np.ndarray:
+        """The steps' curvatures (M,) mm^-1: ``kappas`` (at most ``config.kappa``) as they are
+        for the uniform tissue model, else scaled by the tissue's curvature at each parent
+        over ``config.kappa``."""
+        if self.tissue is None:
+            return kappas
+        local = tissue_curvature(self.scene, self.tissue, self.tree.positions[parents])
+        return kappas * (local / self.config.kappa)
+
     def _propagate(self, parents: np.ndarray, rolls: np.ndarray, kappas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """End positions (M, 3) and orientations (M, 4) of one step from each parent node."""
         config, tree = self.config, self.tree
         self.counts["propagations"] += parents.size
+        per_step = config.needle == "variable" or self.tissue is not None
         return step_batch(tree.positions[parents], tree.quaternions[parents], rolls, config.step_length,
-                          kappas if config.needle == "variable" else config.kappa)
+                          kappas if per_step else config.kappa)
 
     def _grow(self, parents: np.ndarray, rolls: np.ndarray, kappas: np.ndarray, ends: np.ndarray,
               quaternions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -619,7 +819,8 @@ class _Search:
             return rows, rows
         parents, ends, quaternions, kappas, rolls, depths = (
             a[rows] for a in (parents, ends, quaternions, kappas, rolls, depths))
-        penalty = config.clearance_weight * np.maximum(0.0, 1.0 - clearance / config.clearance_reference)
+        penalty = config.clearance_weight * config.clearance_reference / (
+            config.clearance_reference + np.maximum(clearance, 0.0))
         costs = tree.costs[parents] + config.step_length * (1.0 + penalty)
         distance = np.linalg.norm(ends - self.target, axis=1)
         if self.anytime and math.isfinite(self.best_cost):
