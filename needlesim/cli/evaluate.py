@@ -39,8 +39,9 @@ from typing import Any
 from dataclasses import asdict
 from needlesim import __version__
 from needlesim.cli.evaluate_noisy import add_noisy_arguments, run_noisy
-from needlesim.commandline import bounded_float, bounded_int
+from needlesim.commandline import bounded_float, bounded_int, choice_of
 from needlesim.limits import MAX_CANDIDATES, MAX_STARTS_PER_SCENE, MAX_TIME_LIMIT_S, check_memory
+from needlesim.planners.base import PLANNER_NAMES
 import numpy
 
 log = logging.getLogger(__name__)
@@ -68,10 +69,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "validate and measure each plan, and write plans.csv, starts.csv, tables, statistics, box plots "
         "and report.md into --out. Resumable: re-run the same command to continue.")
     parser.add_argument("--planners", nargs="+", default=None, metavar="NAME",
+                        type=choice_of(PLANNER_NAMES, "planner"),
                         help=f"planner names (default: {' '.join(DEFAULT_PLANNERS)}, skipping policies "
                              "without a model file)")
     parser.add_argument("--scenes", nargs="+", default=None, metavar="SCENES",
-                        help="'test' (default: the cohort's 68 test scenes), 'train', 'test:N' (its first N), "
+                        help="'test' (default: the cohort's 68 test scenes), 'train', 'test:N' (its first N), default (the shipped scene), "
                              "or scene files / folders of .npz scenes")
     parser.add_argument("--starts-per-scene", type=bounded_int(1, MAX_STARTS_PER_SCENE), default=None, metavar="N",
                         help=f"start points per scene, the same for every planner, 1-{MAX_STARTS_PER_SCENE:,} "
