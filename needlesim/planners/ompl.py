@@ -39,6 +39,7 @@ docs/planners.md). The goal sampler's numpy generator is seeded from the same se
 from __future__ import annotations
 
 import contextlib
+import logging
 import dataclasses
 import math
 import time
@@ -47,6 +48,7 @@ from typing import TYPE_CHECKING, Any, Iterator, Sequence
 
 import numpy as np
 
+from needlesim.extras import MissingExtraError, missing_extra_message
 from needlesim.kinematics import DEFAULT_KAPPA, DEFAULT_STEP_LENGTH, Pose, frame_columns, quaternion_multiply, step
 from needlesim.collision import check_step_exempt
 from needlesim.needle import check_exemption
@@ -66,6 +68,8 @@ from needlesim.planners.base import (
 )
 from needlesim.plan import Plan
 from needlesim.task import PAPER_TASK, check_number
+
+log = logging.getLogger(__name__)
 
 if TYPE_CHECKING:
     from needlesim.scene import Scene
@@ -149,6 +153,8 @@ def import_ompl() -> tuple[Any, Any, Any]:
         from ompl import control as oc
         from ompl import util as ou
     except ImportError as error:
+        if isinstance(error, ModuleNotFoundError) and error.name == "ompl":  # not installed at all
+            raise MissingExtraError(missing_extra_message(error, "an OMPL planner"), name="ompl") from None
         raise ImportError(
             f"the OMPL planners need the OMPL 2.x Python bindings with ompl.base, ompl.control "
             f"and ompl.util (pip install 'ompl>=2.0'): {error}"
@@ -498,6 +504,9 @@ class OMPLPlanner:
             finally:
                 problem.release()
         elapsed = time.perf_counter() - began
+        log.debug("%s: OMPL %s returned %s after %.2f s of %g s: %d propagations, %d collision checks, "
+                  "%d states in the path", self.name, self.algorithm, status_name, solve_time, config.time_limit,
+                  problem.propagations, problem.collision_checks, len(states))
         info = {
             "algorithm": self.algorithm, "ompl_status": status_name, "seed": config.seed,
             "time_limit": config.time_limit, "solve_time": solve_time,
