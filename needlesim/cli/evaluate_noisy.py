@@ -16,20 +16,24 @@ import shlex
 from pathlib import Path
 from typing import Any, Callable
 
+from needlesim.commandline import bounded_float, bounded_int
+from needlesim.limits import MAX_STARTS_PER_SCENE, MAX_SUBJECTS, MAX_TIME_LIMIT_S
+
 __all__ = ["add_noisy_arguments", "noisy_command", "run_noisy"]
 
 
 def add_noisy_arguments(parser: argparse.ArgumentParser) -> None:
     """The ``--protocol noisy`` flags of ``needlesim evaluate``."""
     group = parser.add_argument_group("--protocol noisy")
-    group.add_argument("--executions", type=int, default=20, metavar="M",
-                       help="executions per open problem and mode (default 20)")
+    group.add_argument("--executions", type=bounded_int(1, MAX_STARTS_PER_SCENE), default=20, metavar="M",
+                       help=f"executions per open problem and mode, 1-{MAX_STARTS_PER_SCENE:,} (default 20)")
     group.add_argument("--noise", default="default", metavar="PRESET|JSON",
                        help="execution noise: a preset (default: 'default') or a JSON mapping of its parameters")
     group.add_argument("--tissue-model", default="uniform", metavar="uniform|labels|JSON",
                        help="tissue model of the needle (default uniform; labels needs scenes with tissue classes)")
-    group.add_argument("--replan-every", type=int, default=1, metavar="K", help="steps between replans (default 1)")
-    group.add_argument("--replan-time-limit", type=float, default=0.5, metavar="S",
+    group.add_argument("--replan-every", type=bounded_int(1, 1000), default=1, metavar="K",
+                       help="steps between replans, 1-1000 (default 1)")
+    group.add_argument("--replan-time-limit", type=bounded_float(0.0, MAX_TIME_LIMIT_S, low_open=True), default=0.5, metavar="S",
                        help="time limit of each replan, s (default 0.5)")
     group.add_argument("--policies", nargs="*", default=["sac", "ppo", "ddpg"], metavar="NAME[=FOLDER]",
                        help="closed-loop policies: shipped names or NAME=run folder (default sac ppo ddpg)")
@@ -37,7 +41,7 @@ def add_noisy_arguments(parser: argparse.ArgumentParser) -> None:
                        help="open (default): the open protocol's problems of the cohort's test scenes "
                             "(--starts-per-scene per scene, default 2; screening cached in --out); or a fixed-start "
                             "results folder (starts.csv, oracle.csv, e.g. results/full) whose open problems are run")
-    group.add_argument("--max-scenes", type=int, default=None, metavar="N",
+    group.add_argument("--max-scenes", type=bounded_int(1, MAX_SUBJECTS), default=None, metavar="N",
                        help="only the first N scenes (size the run to the machine)")
 
 
