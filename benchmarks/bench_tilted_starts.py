@@ -13,9 +13,18 @@ environment rollout) twice:
   existed (orientation relative to the insertion frame, world position), what a policy would
   see if it were simply started tilted.
 
-Untilted candidates are the same in both modes (bit for bit) and are counted as a reference.
+- ``orientation only``: the start frame for the orientation, the world position.
 
-    .venv/bin/python benchmarks/bench_tilted_starts.py --scene-limit 12 --cone 20
+Untilted candidates are the same in every mode (bit for bit) and are counted as a reference.
+
+    .venv/bin/python benchmarks/bench_tilted_starts.py --scene-limit 8 --cone 20
+
+Measured (23 Dec 2026, 2 shared cores under heavy load; stopped after the first 6 test scenes,
+84 tilted open candidates per policy; validated successes start frame / orientation only /
+insertion frame): sac 59 / 54 / 59, ppo 47 / 45 / 49, ddpg 59 / 58 / 59. The start frame is
+not measurably better than starting the policy tilted with the unchanged observation (165 vs
+167 of 252): the tip-frame goal features (``goal_tip``) already tell the policies where the
+target is; both open the tilted entries to the policies.
 """
 
 from __future__ import annotations
@@ -29,6 +38,19 @@ from typing import Iterator
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+@contextmanager
+def world_positions() -> Iterator[None]:
+    """Observe a tilted start's orientation in its start frame but its position in the world."""
+    from needlesim.env import observations
+
+    original = observations.StartFrame.virtual_position
+    observations.StartFrame.virtual_position = lambda self, position: np.asarray(position, dtype=np.float64)  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        observations.StartFrame.virtual_position = original  # type: ignore[method-assign]
 
 
 @contextmanager
@@ -58,7 +80,8 @@ def main(argv: list[str] | None = None) -> int:
     from needlesim.scene import Scene
 
     planners = {name: make_planner(name) for name in args.policies}
-    counts = {name: {"tilted": 0, "frame": 0, "baseline": 0, "untilted": 0, "untilted_ok": 0} for name in planners}
+    counts = {name: {"tilted": 0, "frame": 0, "orient": 0, "baseline": 0, "untilted": 0, "untilted_ok": 0}
+              for name in planners}
     for path in cohort_scene_paths("test", limit=args.scene_limit, progress=False):
         scene = Scene.load(path)
         target = np.asarray(scene.landmarks["target"], dtype=np.float64)
@@ -76,15 +99,18 @@ def main(argv: list[str] | None = None) -> int:
                     continue
                 with insertion_frame_observations():
                     baseline = bool(planner.plan(scene, pose).reached_target)
+                with world_positions():
+                    counts[name]["orient"] += bool(planner.plan(scene, pose).reached_target)
                 counts[name]["tilted"] += 1
                 counts[name]["frame"] += ok
                 counts[name]["baseline"] += baseline
-        print(f"{Path(path).stem}: " + ", ".join(f"{n} {c['frame']}/{c['baseline']} of {c['tilted']}"
+        print(f"{Path(path).stem}: " + ", ".join(f"{n} {c['frame']}/{c['orient']}/{c['baseline']} of {c['tilted']}"
                                                  for n, c in counts.items()), flush=True)
     print(f"\nopen candidates with a {args.cone:g} deg cone on {args.scene_limit} test scenes (validated successes):")
-    print("policy  tilted  start-frame  insertion-frame (baseline)  untilted reference")
+    print("policy  tilted  start-frame  orientation-only  insertion-frame (baseline)  untilted reference")
     for name, c in counts.items():
         print(f"{name:6s}  {c['tilted']:6d}  {c['frame']:5d} ({c['frame'] / max(c['tilted'], 1):.0%})"
+              f"  {c['orient']:5d} ({c['orient'] / max(c['tilted'], 1):.0%})"
               f"  {c['baseline']:5d} ({c['baseline'] / max(c['tilted'], 1):.0%})"
               f"  {c['untilted_ok']}/{c['untilted']}")
     return 0
