@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from needlesim.evaluation.open_protocol import load_or_screen, screen_open_starts, shortfall_lines
+from needlesim.evaluation.open_protocol import load_or_screen, screen_open_starts, shortfall_lines, unplanned_lines
 from needlesim.reachability import solvability
 from needlesim.scene import Scene
 from needlesim.synthetic import toy_scene
@@ -44,6 +44,8 @@ def test_screening_keeps_the_first_open_starts_and_reports_a_scene_without_any(s
     assert "no open start among 200 candidates" in rows.loc["far", "note"]
     lines = shortfall_lines(screened.screening)
     assert "3 problems on 2 scene(s)" in lines[0] and "far 0 of 3" in lines[1]
+    assert unplanned_lines(screened.screening, ["toy"]) == []
+    assert "1 screened scene(s) with open starts (3 problems) have no plan rows" in unplanned_lines(screened.screening, [])[0]
     with pytest.raises(ValueError, match="max_candidates"):
         screen_open_starts(paths, 3, seed=0, max_candidates=2)
 

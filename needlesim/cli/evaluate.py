@@ -293,7 +293,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
     # lazy: keeps `needlesim --help` fast (loads FCL, trimesh, scipy, pandas)
     from needlesim.evaluation.oracle import load_or_compute_verdicts, read_verdicts
     from needlesim.evaluation.problems import load_or_draw_starts, problems_from_starts
-    from needlesim.evaluation.open_protocol import read_screening, shortfall_lines
+    from needlesim.evaluation.open_protocol import read_screening, shortfall_lines, unplanned_lines
     from needlesim.evaluation.report import ReportConfig, write_outputs
     from needlesim.evaluation.runner import ResultStore, RunConfig, default_workers, make_tasks, run_tasks
 
@@ -350,7 +350,10 @@ def run_evaluate(args: argparse.Namespace) -> int:
         load_or_compute_verdicts(out / "oracle.csv", problems_from_starts(starts), progress=not args.no_progress)
     plans = ResultStore(out / "plans.csv").load()
     oracle = read_verdicts(out / "oracle.csv") if (out / "oracle.csv").exists() else None
-    notes = tuple(shortfall_lines(read_screening(out / "screening.csv"))) if (out / "screening.csv").exists() else ()
+    notes: tuple[str, ...] = ()
+    if (out / "screening.csv").exists():
+        screened = read_screening(out / "screening.csv")
+        notes = (*shortfall_lines(screened), *unplanned_lines(screened, plans["scene_id"].unique()))
     written = write_outputs(plans, out, ReportConfig(population=args.population, provenance=_provenance_lines(out),
                                                      oracle=oracle, problem_notes=notes))
     errors = int((plans["status"] == "error").sum())

@@ -42,7 +42,7 @@ from needlesim.scene import Scene
 from needlesim.task import PAPER_TASK
 
 __all__ = ["CHUNK", "DEFAULT_MAX_CANDIDATES", "SCREENING_COLUMNS", "OpenScreening", "load_or_screen",
-           "open_problems", "screen_open_starts", "shortfall_lines"]
+           "open_problems", "screen_open_starts", "shortfall_lines", "unplanned_lines"]
 
 SCREENING_COLUMNS = ["scene_id", "candidates", "passed_closed_form", "judged", "open_found", "kept", "shortfall",
                      "per_scene", "max_candidates", "seed", "side", "scene_hash", "note"]
@@ -243,6 +243,18 @@ def shortfall_lines(screening: pd.DataFrame) -> list[str]:
     else:
         lines.append(f"Every scene has {per_scene} open starts.")
     return lines
+
+
+def unplanned_lines(screening: pd.DataFrame, planned_scenes: Sequence[str]) -> list[str]:
+    """A report line naming the screened scenes with open starts that have no plan rows (a run
+    stopped early or limited with ``--scenes``), or nothing when every such scene was planned."""
+    planned = set(map(str, planned_scenes))
+    missing = [str(s) for s, kept in zip(screening["scene_id"], screening["kept"]) if kept > 0 and str(s) not in planned]
+    if not missing:
+        return []
+    problems = int(screening.loc[screening["scene_id"].astype(str).isin(missing), "kept"].sum())
+    return [f"{len(missing)} screened scene(s) with open starts ({problems} problems) have no plan rows (the run was "
+            f"stopped or limited with --scenes): {', '.join(missing)}."]
 
 
 def open_problems(split: str = "test", *, seed: int = 2023, per_scene: int = 10, side: str = "either",
