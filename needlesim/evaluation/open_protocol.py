@@ -32,7 +32,7 @@ import pandas as pd
 
 from needlesim.atomic import atomic_write_text
 from needlesim.entry import StartRegion
-from needlesim.evaluation.oracle import ORACLE_COLUMNS, read_verdicts
+from needlesim.evaluation.oracle import ORACLE_COLUMNS, read_columns, read_verdicts
 from needlesim.evaluation.problems import (
     STARTS_COLUMNS, Problem, problems_from_starts, read_starts, scene_digest, scene_id_of, scene_rng, write_starts,
 )
@@ -157,12 +157,7 @@ def screen_open_starts(scene_paths: Sequence[str | Path], per_scene: int, seed: 
 
 def read_screening(path: str | Path) -> pd.DataFrame:
     """Read a ``screening.csv``; raises ``ValueError`` naming the file if columns are missing."""
-    frame = pd.read_csv(path, dtype={"scene_id": str, "side": str, "scene_hash": str, "note": str},
-                        keep_default_na=False)
-    missing = [c for c in SCREENING_COLUMNS if c not in frame.columns]
-    if missing:
-        raise ValueError(f"screening file {path} lacks the column(s) {', '.join(missing)}")
-    return frame[SCREENING_COLUMNS]
+    return read_columns(path, SCREENING_COLUMNS, "screening", ("scene_id", "side", "scene_hash", "note"))
 
 
 def load_or_screen(out_dir: str | Path, scene_paths: Sequence[str | Path], per_scene: int, seed: int, *,

@@ -46,14 +46,19 @@ def problem_verdicts(problems: Sequence[Problem], *, load: Callable[[str], objec
     return pd.DataFrame(rows, columns=ORACLE_COLUMNS)
 
 
+def read_columns(path: str | Path, columns: Sequence[str], kind: str, text: Sequence[str]) -> pd.DataFrame:
+    """``columns`` of the CSV file ``path`` (``text`` columns read as strings, empty fields kept
+    as ""); raises ``ValueError`` naming the ``kind`` of file and the missing columns."""
+    frame = pd.read_csv(path, dtype={name: str for name in text}, keep_default_na=False)
+    missing = [c for c in columns if c not in frame.columns]
+    if missing:
+        raise ValueError(f"{kind} file {path} lacks the column(s) {', '.join(missing)}")
+    return frame[list(columns)]
+
+
 def read_verdicts(path: str | Path) -> pd.DataFrame:
     """Read an ``oracle.csv``; raises ``ValueError`` naming the file if columns are missing."""
-    frame = pd.read_csv(path, dtype={"scene_id": str, "oracle_status": str, "oracle_test": str, "oracle_reason": str},
-                        keep_default_na=False)
-    missing = [c for c in ORACLE_COLUMNS if c not in frame.columns]
-    if missing:
-        raise ValueError(f"oracle file {path} lacks the column(s) {', '.join(missing)}")
-    return frame[ORACLE_COLUMNS]
+    return read_columns(path, ORACLE_COLUMNS, "oracle", ("scene_id", "oracle_status", "oracle_test", "oracle_reason"))
 
 
 def load_or_compute_verdicts(path: str | Path, problems: Sequence[Problem], *, progress: bool = False,
