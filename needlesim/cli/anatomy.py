@@ -7,6 +7,9 @@ from pathlib import Path
 from dataclasses import replace
 import json
 
+from needlesim.commandline import bounded_int
+from needlesim.limits import MAX_STARTS_PER_SCENE, MAX_SUBJECTS
+
 log = logging.getLogger(__name__)
 
 
@@ -17,7 +20,8 @@ def _add_pipeline_options(parser: argparse.ArgumentParser) -> None:
                        help="MRA to T1: 'world' = resample through both scanner affines, 'origin' = the paper's affine "
                             "correction (T1 origin given to the MRA); a difference over 2 mm is reported (default: %(default)s)")
     group.add_argument("--overlap", type=float, default=0.9, help="tumor placement: required overlap with the T1 > 0 mask (default: %(default)s)")
-    group.add_argument("--max-tries", type=int, default=2000, help="tumor placement tries before giving up (default: %(default)s)")
+    group.add_argument("--max-tries", type=bounded_int(1, 1_000_000), default=2000,
+                       help="tumor placement tries before giving up, 1-1,000,000 (default: %(default)s)")
     group.add_argument("--tumor-outside-brain", action="store_true",
                        help="accept placements with solid-tumor voxels outside the brain mask (the paper's rule only; "
                             "by default they are rejected and redrawn)")
@@ -191,7 +195,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     r.add_argument("--split", choices=("train", "test", "all"), default="all", help="cohort split (default: %(default)s)")
     r.add_argument("--limit", type=int, default=None, help="at most this many cohort subjects")
     r.add_argument("--recipe", default=None, help="recipe JSON (default: needlesim/data/scenes/cohort.json)")
-    r.add_argument("--starts", type=int, default=200, help="start points per scene for the clearance figures (default: %(default)s)")
+    r.add_argument("--starts", type=bounded_int(1, MAX_STARTS_PER_SCENE), default=200,
+                   help=f"start points per scene for the clearance figures, 1-{MAX_STARTS_PER_SCENE:,} (default: %(default)s)")
     r.add_argument("--seed", type=int, default=0, help="seed of the start draws (default: %(default)s)")
     r.add_argument("--json", default=None, help="also write the figures as JSON to this file")
     r.set_defaults(func=cohort_report_handler)
@@ -199,8 +204,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "prepare", help="MRI files (IXI T1 + FastSurfer aseg, MRA, BraTS seg) -> prepared scenes",
         description="Run the paper's data preparation (III-A): conform to 256^3 at 1 mm RAS, ventricles and "
-                    "brain-stem from the FastSurfer segmentation, vessels = MRA > 67 %% of its maximum, tumor "
-                    "placed above the brain-stem centroid with > 90 %% overlap; writes Scene .npz files.")
+                    "brain-stem from the FastSurfer segmentation, vessels = MRA > 67 % of its maximum, tumor "
+                    "placed above the brain-stem centroid with > 90 % overlap; writes Scene .npz files.")
     one = p.add_argument_group("one subject")
     one.add_argument("--t1", help="T1 volume (.nii/.nii.gz/.mgz), e.g. IXI002-Guys-0828-T1.nii.gz")
     one.add_argument("--aseg", help="FastSurfer segmentation: <sid>/mri/aparc.DKTatlas+aseg.deep.mgz (or aseg.mgz)")
@@ -232,8 +237,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Synthetic subjects in the real file formats (T1 and MRA NIfTI, FastSurfer .mgz, BraTS *_seg.nii.gz), "
                     "built on the MNI152 2009a template with a random deformation, vessel trees and tumors.")
     q.add_argument("out", help="output folder")
-    q.add_argument("--subjects", type=int, default=None, help="number of subjects (default: 1, or the whole recipe with --cohort)")
-    q.add_argument("--tumors", type=int, default=3, help="BraTS-like tumors to write (without --cohort; default: %(default)s)")
+    q.add_argument("--subjects", type=bounded_int(1, MAX_SUBJECTS), default=None,
+                   help=f"number of subjects, 1-{MAX_SUBJECTS:,} (default: 1, or the whole recipe with --cohort)")
+    q.add_argument("--tumors", type=bounded_int(1, MAX_SUBJECTS), default=3, help="BraTS-like tumors to write (without --cohort; default: %(default)s)")
     q.add_argument("--seed", type=int, default=0, help="seed (without --cohort; default: %(default)s)")
     q.add_argument("--cohort", action="store_true", help="write the recipe's subjects (needlesim/data/scenes/cohort.json) and the tumors they draw")
     q.add_argument("--recipe", default=None, help="recipe JSON (default: needlesim/data/scenes/cohort.json)")

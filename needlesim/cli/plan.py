@@ -11,44 +11,49 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import logging
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from needlesim.atomic import check_output_file
+from needlesim.commandline import bounded_float, bounded_int, choice_of
+from needlesim.limits import MAX_CANDIDATES, MAX_TIME_LIMIT_S
 from needlesim.planners.base import (
     OMPL_ALGORITHMS,
     PLANNER_NAMES,
     POLICY_PLANNERS,
-    SAMPLING_ALGORITHMS,
+    SEARCH_ALGORITHMS,
+    SEARCH_POLICY_PLANNERS,
     no_plan,
-    resolve_start,
     resolve_target,
-    target_problem,
 )
-from needlesim.reachability import cached_solvability
-from needlesim.task import PAPER_TASK
 
-_SEARCH_ALGORITHMS = OMPL_ALGORITHMS + SAMPLING_ALGORITHMS
+_SEARCH_ALGORITHMS = OMPL_ALGORITHMS + SEARCH_ALGORITHMS + SEARCH_POLICY_PLANNERS
+_PLANNER = choice_of(PLANNER_NAMES, "planner")  # a typo'd name gets the closest one suggested
+
+log = logging.getLogger(__name__)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``needlesim plan`` to the ``needlesim`` parser."""
     parser = subparsers.add_parser(
         "plan",
-        help="plan a needle insertion (RRT/EST/KPIECE on OMPL, batched fastrrt/aorrt, a trained policy, "
+        help="plan a needle insertion (RRT/EST/KPIECE on OMPL, fastrrt/aorrt, the resolution-complete rcs, "
+        "a trained policy, "
         "or a straight needle)",
         description="Plan from a start point to the target sphere of a prepared scene, validate the "
         "plan from scratch, print its metrics and write it as a plan file (needlesim.plan/1, with voxel "
         "and RAS mm views) and, with "
         "--slicer, as a 3D Slicer markups curve.",
     )
-    parser.add_argument("--scene", required=True, help="prepared scene file (.npz, Scene.save)")
-    parser.add_argument("--planner", required=True, choices=PLANNER_NAMES, help="which planner")
+    parser.add_argument("--scene", required=True, help="prepared scene file (.npz, Scene.save), or default (the shipped scene)")
+    parser.add_argument("--planner", required=True, choices=PLANNER_NAMES, type=_PLANNER, help="which planner")
     parser.add_argument("--start", nargs=3, type=float, metavar=("X", "Y", "Z"),
-                        help="start point in scene-frame (RAS) mm; default: one drawn from the "
-                        "paper's start region with --seed")
+                        help="start point in scene-frame (RAS) mm; default: the scene's 'start' landmark "
+                        "(the shipped default scene has one that reaches), else one drawn from the paper's "
+                        "start region with --seed")
     parser.add_argument("--reachable-start", action="store_true",
                         help="without --start: draw up to 200 start points and take the first that "
                         "can reach the target (most of the paper's region cannot: see docs/planners.md)")
@@ -61,8 +66,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--entry-cone", type=float, default=0.0, metavar="DEG",
                         help="--entry auto: half-angle of the cone of insertion directions around inferior, 0-90 "
                         "degrees (default 0: pointing inferior, as the paper)")
-    parser.add_argument("--candidates", type=int, default=64, metavar="K",
-                        help="--entry auto: number of candidate entries (default 64)")
+    parser.add_argument("--candidates", type=bounded_int(1, MAX_CANDIDATES), default=64, metavar="K",
+                        help=f"--entry auto: number of candidate entries, 1-{MAX_CANDIDATES:,} (default 64)")
     parser.add_argument("--target", nargs=3, type=float, metavar=("X", "Y", "Z"),
                         help="target centre in mm (default: the scene's 'target' landmark)")
     parser.add_argument("--out", type=Path, help="write the plan here as JSON")
@@ -71,7 +76,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "--out with .mrk.json, else plan-<planner>.mrk.json")
     parser.add_argument("--seed", type=int, default=0,
                         help="seed of the start draw and of the search planners (default 0)")
-    parser.add_argument("--time-limit", type=float, default=None,
+    parser.add_argument("--time-limit", type=bounded_float(0.0, MAX_TIME_LIMIT_S, low_open=True), default=None,
                         help=f"time limit per plan in s for {'/'.join(_SEARCH_ALGORITHMS)} (default: OMPLConfig's "
                         "20 s, SamplingConfig's 1 s)")
     _add_needle_options(parser)
@@ -91,19 +96,21 @@ def _register_entry_map(subparsers: argparse._SubParsersAction) -> None:
         "oracle, run a planner's entry search, and draw both over the brain surface: open / unreachable "
         "entries, solved candidates coloured by clearance beyond 3 mm, failed ones, the best entry (star), "
         "the tumor outline and the target.")
-    parser.add_argument("--scene", required=True, help="prepared scene file (.npz)")
-    parser.add_argument("--planner", choices=PLANNER_NAMES, default=None,
+    parser.add_argument("--scene", required=True, help="prepared scene file (.npz), or default (the shipped scene)")
+    parser.add_argument("--planner", choices=PLANNER_NAMES, type=_PLANNER, default=None,
                         help="planner whose entry search is drawn (default: the oracle only)")
     parser.add_argument("--entry-region", default="paper", metavar="paper|tumor-side|x0,x1,y0,y1",
                         help="region to map (default: the paper's)")
     parser.add_argument("--entry-cone", type=float, default=0.0, metavar="DEG",
                         help="cone of insertion directions around inferior for the planner's search, degrees")
-    parser.add_argument("--candidates", type=int, default=64, metavar="K", help="candidates of the search (default 64)")
-    parser.add_argument("--grid", type=float, default=3.0, metavar="MM", help="oracle grid spacing, mm (default 3)")
+    parser.add_argument("--candidates", type=bounded_int(1, MAX_CANDIDATES), default=64, metavar="K",
+                        help=f"candidates of the search, 1-{MAX_CANDIDATES:,} (default 64)")
+    parser.add_argument("--grid", type=bounded_float(0.5, 100.0), default=3.0, metavar="MM",
+                        help="oracle grid spacing, 0.5-100 mm (default 3)")
     parser.add_argument("--target", nargs=3, type=float, metavar=("X", "Y", "Z"),
                         help="target centre in mm (default: the scene's 'target' landmark)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the OMPL planners (default 0)")
-    parser.add_argument("--time-limit", type=float, default=None,
+    parser.add_argument("--time-limit", type=bounded_float(0.0, MAX_TIME_LIMIT_S, low_open=True), default=None,
                         help=f"batch time limit in s for {'/'.join(OMPL_ALGORITHMS)} (default: OMPLConfig's 20 s)")
     parser.add_argument("--model", type=Path, default=None, help="model.zip of a policy planner")
     parser.add_argument("--needle-radius", type=float, default=None, help="needle radius in mm")
@@ -155,8 +162,8 @@ def _planner_options(args: argparse.Namespace) -> dict[str, Any]:
     elif args.time_limit is not None:
         raise ValueError(f"--time-limit applies to {', '.join(_SEARCH_ALGORITHMS)} only, not {args.planner}")
     if args.needle is not None:
-        if args.planner not in SAMPLING_ALGORITHMS:
-            raise ValueError(f"--needle applies to {', '.join(SAMPLING_ALGORITHMS)} only, not {args.planner}")
+        if args.planner not in SEARCH_ALGORITHMS:
+            raise ValueError(f"--needle applies to {', '.join(SEARCH_ALGORITHMS)} only, not {args.planner}")
         options["needle"] = args.needle
     if args.entry_exemption is not None:
         # lazy: keeps `needlesim --help` fast
@@ -181,7 +188,7 @@ def _planner_options(args: argparse.Namespace) -> dict[str, Any]:
 def _add_needle_options(parser: argparse.ArgumentParser) -> None:
     """``--needle`` and ``--entry-exemption``, shared by ``plan`` and ``entry-map``."""
     parser.add_argument("--needle", choices=("constant", "variable"), default=None,
-                        help=f"needle model for {'/'.join(SAMPLING_ALGORITHMS)}: constant (the paper's fixed "
+                        help=f"needle model for {'/'.join(SEARCH_ALGORITHMS)}: constant (the paper's fixed "
                         "curvature) or variable (duty-cycled curvature u * kappa per step, u in [0, 1])")
     parser.add_argument("--entry-exemption", type=float, default=None, metavar="MM",
                         help="ignore obstacle contact within MM of the entry point (a burr hole; default 0 = "
@@ -217,6 +224,11 @@ def _plan(args: argparse.Namespace) -> int:
     scene = Scene.load(args.scene)
     planner = make_planner(args.planner, **_planner_options(args))
     target = None if args.target is None else np.asarray(args.target, dtype=np.float64)
+    target_obstacle = scene.target_obstacle(resolve_target(scene, target),
+                                            "--target" if target is not None else f"the target of {args.scene}")
+    if target_obstacle is not None:
+        log.warning("needlesim plan: warning: the target centre lies inside the %s (the plan is flagged "
+                    "with target_obstacle)", target_obstacle)
     search = None
     if entry_config is not None:
         plan, search = _search(scene, planner, target, entry_config)
@@ -241,7 +253,7 @@ def _plan(args: argparse.Namespace) -> int:
         "valid": bool(validation.get("valid", False)), "reason": validation.get("reason", plan.info.get("reason")),
         "computation_time_s": round(plan.computation_time, 6), "n_steps": plan.n_steps,
         "start_mm": np.round(plan.positions[0], 3).tolist(), "target_mm": np.round(plan.target, 3).tolist(),
-        "metrics": metrics,
+        "metrics": metrics, "target_obstacle": target_obstacle,
     }
     if search is not None:
         result["entry_search"] = search.to_dict(with_candidates=False)
@@ -306,24 +318,21 @@ def _search(scene: Any, planner: Any, target: Any, config: Any) -> tuple[Any, An
 
 
 def _draw_start(scene: Any, target: Any, seed: int, draws: int) -> Any:
-    """The first of ``draws`` start points from the paper's region that the solvability
-    oracle does not prove unsolvable (the first point drawn when ``draws`` is 1)."""
+    """The start without --start: with ``draws`` > 1 (--reachable-start) the first draw the
+    solvability oracle does not prove unsolvable; else the scene's "start" landmark (the
+    shipped default scene has one that reaches) or the first point drawn with ``seed``."""
 
     # lazy: keeps `needlesim --help` fast (loads FCL, trimesh, scipy)
-    from needlesim.entry import sample_start_points
+    from needlesim.entry import START_LANDMARK, open_start, sample_start_points
 
-    points = sample_start_points(scene, draws, np.random.default_rng(seed))
-    if draws == 1:
-        return points[0]
-    centre = resolve_target(scene, target)
-    for point in points:
-        if target_problem(scene, resolve_start(point), centre, PAPER_TASK.target_radius,
-                          PAPER_TASK.max_insertion, PAPER_TASK.kappa) is not None:
-            continue  # the closed-form tests first: microseconds
-        if cached_solvability(scene, point, centre, target_radius=PAPER_TASK.target_radius,
-                              kappa=PAPER_TASK.kappa, max_insertion=PAPER_TASK.max_insertion).open:
-            return point
-    raise ValueError(f"--reachable-start: none of {draws} start points drawn with seed {seed} can reach the target")
+    if draws > 1:
+        try:
+            return open_start(scene, target, seed=seed, draws=draws)
+        except ValueError as error:
+            raise ValueError(f"--reachable-start: {error}") from None
+    if START_LANDMARK in scene.landmarks and target is None:
+        return np.asarray(scene.landmarks[START_LANDMARK], dtype=np.float64)
+    return sample_start_points(scene, 1, np.random.default_rng(seed))[0]
 
 
 def _print_text(result: dict[str, Any]) -> None:
@@ -333,7 +342,8 @@ def _print_text(result: dict[str, Any]) -> None:
     print(f"time         {result['computation_time_s']:.4f} s")
     print(f"steps        {result['n_steps']}")
     print(f"start (mm)   {result['start_mm']}")
-    print(f"target (mm)  {result['target_mm']}")
+    print(f"target (mm)  {result['target_mm']}"
+          + (f" (inside the {result['target_obstacle']}!)" if result.get("target_obstacle") else ""))
     for key, value in (result["metrics"] or {}).items():
         text = f"{value:.3f}" if isinstance(value, float) else str(value)
         print(f"  {key:<32} {text}")
