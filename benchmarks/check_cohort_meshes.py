@@ -5,7 +5,7 @@ For each cached cohort scene: the stored meshes must all be kept by
 mesh (random in-range faces, permuted vertex rows, inward winding) must all be refused (named
 for rebuilding). The check's time is compared with the baseline check (the scene_checks module
 of ``--baseline``, a git revision, default the commit before issue 28) on the same arrays in the
-same run, since the machine is shared.
+same run, since the machine is shared (each timed ``--repeats`` times, the fastest kept).
 
     python benchmarks/check_cohort_meshes.py --json benchmarks/results/cohort_meshes.json
 """
@@ -53,10 +53,15 @@ def garbage(content: dict, name: str, kind: str, rng: np.random.Generator) -> di
     return {**content, f"mesh_{name}_faces": faces[:, ::-1].copy()}
 
 
-def timed(function, *args) -> tuple[float, object]:  # noqa: ANN001
-    started = time.perf_counter()
-    result = function(*args)
-    return time.perf_counter() - started, result
+def timed(function, *args, repeats: int = 1) -> tuple[float, object]:  # noqa: ANN001
+    """(the fastest of ``repeats`` runs in s, the result): the minimum is the least disturbed by
+    the other work on a shared machine."""
+    best, result = float("inf"), None
+    for _ in range(repeats):
+        started = time.perf_counter()
+        result = function(*args)
+        best = min(best, time.perf_counter() - started)
+    return best, result
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -67,6 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--baseline", default="f801a7f", help="git revision of the baseline check")
     parser.add_argument("--limit", type=int, default=None, help="only the first N cached scenes")
+    parser.add_argument("--repeats", type=int, default=3, help="time each check this many times, keep the fastest")
     parser.add_argument("--json", type=Path, default=None, help="write the per-scene results here")
     args = parser.parse_args(argv)
     logging.disable(logging.WARNING)
@@ -76,9 +82,9 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for path in paths:
         content = read_scene_arrays(path)
-        new_s, checked = timed(check_scene_arrays, content, str(path))
-        old_s, _ = timed(base.check_scene_arrays, content, str(path))
-        load_s, _ = timed(Scene.load, path)
+        new_s, checked = timed(check_scene_arrays, content, str(path), repeats=args.repeats)
+        old_s, _ = timed(base.check_scene_arrays, content, str(path), repeats=args.repeats)
+        load_s, _ = timed(Scene.load, path, repeats=args.repeats)
         refused = {}
         for name in checked.meshes:
             for kind in GARBAGE:
@@ -99,6 +105,9 @@ def main(argv: list[str] | None = None) -> int:
         "median_baseline_check_s": statistics.median(r["baseline_check_s"] for r in rows),
         "median_check_ratio": ratio,
         "median_load_s": statistics.median(r["load_s"] for r in rows),
+        "median_added_share_of_load": statistics.median((r["check_s"] - r["baseline_check_s"]) / r["load_s"]
+                                                        for r in rows),
+        "repeats": args.repeats,
         "baseline": args.baseline,
     }
     print(json.dumps(summary, indent=1))

@@ -275,6 +275,20 @@ def _orientation_problem(faces: np.ndarray, n_vertices: int) -> str | None:
     return None
 
 
+def _boundary_voxels(inside: np.ndarray) -> np.ndarray:
+    """(N, 3) indices of the voxels of the boolean volume ``inside`` that have a face neighbour
+    outside it (or lie on its border): six shifted ANDs, a few times faster than an erosion."""
+    interior = inside.copy()
+    for axis in range(3):
+        later, earlier, first, last = ([slice(None)] * 3 for _ in range(4))
+        later[axis], earlier[axis], first[axis], last[axis] = slice(1, None), slice(None, -1), 0, -1
+        interior[tuple(later)] &= inside[tuple(earlier)]
+        interior[tuple(earlier)] &= inside[tuple(later)]
+        interior[tuple(first)] = False
+        interior[tuple(last)] = False
+    return np.argwhere(inside & ~interior)
+
+
 def mesh_strays(mesh: Any, labels: np.ndarray, label: int, affine: np.ndarray, voxels: int) -> str | None:
     """Why ``mesh`` is not the surface of the mask ``labels == label`` (``voxels`` voxels, voxel ->
     mm ``affine``) to within the stated tolerances (None if it is).
@@ -297,7 +311,7 @@ def mesh_strays(mesh: Any, labels: np.ndarray, label: int, affine: np.ndarray, v
     (a boundary voxel centre lies half a voxel from it, plus 4). Random faces, permuted vertex
     rows, dropped or foreign parts fail one of the tests; the caller then rebuilds the mesh.
     """
-    from scipy.ndimage import binary_erosion, map_coordinates  # lazy: scipy is heavy; anatomy.io imports this module
+    from scipy.ndimage import map_coordinates  # lazy: scipy is heavy; anatomy.io imports this module
     from scipy.spatial import cKDTree
 
     inverse = np.linalg.inv(affine)
@@ -309,8 +323,9 @@ def mesh_strays(mesh: Any, labels: np.ndarray, label: int, affine: np.ndarray, v
     reason = _orientation_problem(faces, len(ijk))
     if reason is not None:
         return reason
-    corners = ijk[faces]
-    span = float((corners.max(axis=1) - corners.min(axis=1)).max())
+    first, second, third = ijk[faces[:, 0]], ijk[faces[:, 1]], ijk[faces[:, 2]]
+    span = max(float(np.abs(first - second).max()), float(np.abs(second - third).max()),
+               float(np.abs(third - first).max()))
     if span > MESH_CELL_SPAN + 1e-6:
         return (f"a face spans {span:.1f} voxels, more than the {MESH_CELL_SPAN:g} of one voxel cell "
                 "(faces or vertex rows do not belong together)")
@@ -331,7 +346,7 @@ def mesh_strays(mesh: Any, labels: np.ndarray, label: int, affine: np.ndarray, v
     covered = int(np.count_nonzero(inside))
     if covered != voxels:
         return f"{voxels - covered} of the {voxels} labelled voxels lie beyond the mesh's extent"
-    boundary = np.argwhere(inside & ~binary_erosion(inside, border_value=0)) + low
+    boundary = _boundary_voxels(inside) + low
     gap, _ = cKDTree(ijk).query(boundary, distance_upper_bound=MESH_COVER_TOLERANCE + 1e-6)
     uncovered = int(np.count_nonzero(~np.isfinite(gap)))
     if uncovered:
