@@ -9,6 +9,7 @@ import shutil
 import signal
 import threading
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -374,3 +375,37 @@ class GracefulInterrupt(BaseCallback):
 
     def _on_step(self) -> bool:
         return not self.interrupted
+
+
+class PeriodicEvaluation(BaseCallback):
+    """Calls ``evaluate(model)`` every ``every`` environment steps (at the end of the rollout that
+    crosses the step) and hands ``(num_timesteps, metrics)`` to ``report``, up to (not at)
+    ``total`` steps.
+
+    The sweep (``needlesim.training.trial``) uses it to report held-out success on validation
+    scenes while a trial trains, so that a scheduler (ASHA) can stop bad trials early. No
+    evaluation is made at the end of training: the run's own final evaluation follows.
+    """
+
+    def __init__(self, every: int, total: int, evaluate: Callable[[BaseAlgorithm], dict[str, float]],
+                 report: Callable[[int, dict[str, float]], None]) -> None:
+        super().__init__(0)
+        if every <= 0:
+            raise ValueError(f"PeriodicEvaluation: every must be a positive number of steps, got {every}")
+        self.every = int(every)
+        self.total = int(total)
+        self.evaluate = evaluate
+        self.report = report
+        self._next = 0
+
+    def _on_training_start(self) -> None:
+        self._next = (self.model.num_timesteps // self.every + 1) * self.every
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        steps = self.model.num_timesteps
+        if self._next <= steps < self.total:
+            self._next = (steps // self.every + 1) * self.every
+            self.report(steps, self.evaluate(self.model))

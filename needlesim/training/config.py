@@ -213,20 +213,26 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     return keys, value
 
 
+def set_dotted(mapping: dict[str, Any], keys: Sequence[str], value: Any, what: str) -> None:
+    """Set ``mapping[k0][k1]...[kn] = value`` in place, creating missing mappings (``what``
+    names the setting in errors, e.g. ``--set 'a.b=1'``)."""
+    node = mapping
+    for k in keys[:-1]:
+        child = node.get(k)
+        if child is None:
+            child = node[k] = {}
+        if not isinstance(child, dict):
+            raise ConfigError(f"{what}: {k!r} is {child!r}, not a mapping")
+        node = child
+    node[keys[-1]] = value
+
+
 def apply_overrides(mapping: Mapping[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
     """Return a copy of ``mapping`` with every ``key=value`` of ``overrides`` applied."""
     out = copy.deepcopy(dict(mapping))
     for text in overrides:
         keys, value = parse_override(text)
-        node = out
-        for k in keys[:-1]:
-            child = node.get(k)
-            if child is None:
-                child = node[k] = {}
-            if not isinstance(child, dict):
-                raise ConfigError(f"--set {text!r}: {k!r} is {child!r}, not a mapping")
-            node = child
-        node[keys[-1]] = value
+        set_dotted(out, keys, value, f"--set {text!r}")
     return out
 
 

@@ -23,6 +23,7 @@ import logging
 import platform
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,7 +34,7 @@ import torch
 import yaml
 from stable_baselines3 import HerReplayBuffer
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.callbacks import CallbackList
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoardOutputFormat
 from stable_baselines3.common.noise import (
     ActionNoise,
@@ -243,8 +244,10 @@ def run_completed(out: Path) -> bool:
     return status == "completed" and (out / "model.zip").is_file()
 
 
-def train(opts: RunOptions) -> RunResult:
-    """Train (or resume) one run and evaluate it; see the module docstring for the folder layout."""
+def train(opts: RunOptions, extra_callbacks: Sequence[BaseCallback] = ()) -> RunResult:
+    """Train (or resume) one run and evaluate it; see the module docstring for the folder layout.
+
+    ``extra_callbacks`` run after the trainer's own (e.g. the sweep's periodic validation report)."""
     cfg = opts.config
     out = Path(opts.out)
     needle = envs.is_needle_env(cfg.env_id)
@@ -276,6 +279,7 @@ def train(opts: RunOptions) -> RunResult:
         ProgressCallback(stats, cfg.n_timesteps, disable=not opts.progress),
         SafeCheckpointCallback(max(opts.checkpoint_freq // env.num_envs, 1), str(out / "checkpoints")),
         interrupt,
+        *extra_callbacks,
     ])
     t0 = time.perf_counter()
     if finishing:  # killed after its last checkpoint: only the final model, evaluation and summary remain
