@@ -178,6 +178,9 @@ def run_tuner(out: Path, setup: TrialSetup, *, search: str, space: Any, points: 
                 search_alg=search_algorithm(search, seeds, search_seed),
                 scheduler=scheduler(scheduler_name, setup.base["n_timesteps"], setup.report_every, reduction_factor),
                 max_concurrent_trials=max_concurrent, trial_dirname_creator=_dirname,
+                # One worker process runs trial after trial: its scenes (grids, collision objects,
+                # solvability verdicts) stay loaded, so only the first trial of a worker pays for them.
+                reuse_actors=True,
             ),
             run_config=tune.RunConfig(
                 name=TUNE_DIR, storage_path=str(Path(out).resolve()), callbacks=[TrialsFile(Path(out), space.names, points)],
