@@ -2,11 +2,11 @@
 
 Usage::
 
-    python benchmarks/bench_sweep.py                         # PPO, ppo_vector.yaml, 80k steps, start_pool 16
+    python benchmarks/bench_sweep.py                         # PPO, ppo_vector.yaml, 24,576 steps, start_pool 8
     python benchmarks/bench_sweep.py --timesteps 200000 --repeats 2 --out benchmarks/results/sweep_overhead
 
-Both commands train the same configuration, seed 0, on the same scenes (the cohort's train split
-less its last ``--val-scenes``) and evaluate on the same validation scenes and starts; the sweep
+Both commands train the same configuration, seed 0, on the same scenes (the first
+``--train-limit`` scenes of the cohort's train split less the last ``--val-scenes``) and evaluate on the same validation scenes and starts; the sweep
 is one trial (a one-point space holding the config's own learning rate, ``--samples 1 --seeds 1``)
 on a local Ray started by the command. Each is timed as a whole process (imports, Ray start,
 scene loading, training, evaluation), alternately ``--repeats`` times, and the overhead is
@@ -56,17 +56,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--algo", default="ppo", choices=("sac", "ppo", "ddpg"))
     p.add_argument("--config", type=Path, default=ROOT / "needlesim/training/configs/ppo_vector.yaml")
     p.add_argument("--set", dest="overrides", action="append", default=None, metavar="KEY=VALUE",
-                   help="config overrides for both runs (default: start_pool=16, as results/sweeps/ppo_vector_grid)")
-    p.add_argument("--timesteps", type=int, default=80_000)
+                   help="config overrides for both runs (default: start_pool=8, as results/sweeps/ppo_vector_grid)")
+    p.add_argument("--timesteps", type=int, default=24_576)
+    p.add_argument("--train-limit", type=int, default=12,
+                   help="first N scenes of the cohort's train split (training + validation; as the committed sweep)")
     p.add_argument("--val-scenes", type=int, default=4)
     p.add_argument("--eval-starts", type=int, default=10)
-    p.add_argument("--reports", type=int, default=4)
+    p.add_argument("--reports", type=int, default=3)
     p.add_argument("--repeats", type=int, default=1, help="alternating plain/sweep pairs (medians are compared)")
     p.add_argument("--out", type=Path, default=None, help="write <out>.json and <out>.md")
     args = p.parse_args(argv)
-    overrides = ["start_pool=16"] if args.overrides is None else args.overrides
+    overrides = ["start_pool=8"] if args.overrides is None else args.overrides
     config = load_config(args.algo, args.config, overrides)
-    scenes = resolve_scene_paths(None, "train", None, "cohort train split")
+    scenes = resolve_scene_paths(None, "train", args.train_limit, "cohort train split")
     train, val = scenes[: -args.val_scenes], scenes[-args.val_scenes:]
     lr = config.hyperparams["learning_rate"]
     sets = [a for o in overrides for a in ("--set", o)]

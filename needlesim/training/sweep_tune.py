@@ -41,25 +41,35 @@ class RayConnectError(RuntimeError):
     """Ray could not be started or reached (the message is one line naming the argument)."""
 
 
-def connect(address: str | None, num_cpus: int | None, object_store_mb: int) -> bool:
+def connect(address: str | None, num_cpus: int | None, object_store_mb: int, attempts: int = 3) -> bool:
     """Start a local Ray (``address`` None) or join a running cluster (``"auto"``, ``"HOST:PORT"``).
 
     Returns whether this call initialised Ray (and so must shut it down). A Ray already
-    initialised in this process (a test's cluster) is used as it is.
+    initialised in this process (a test's cluster) is used as it is. A local start is tried
+    ``attempts`` times: on an overloaded machine Ray's raylet can miss its fixed 30 s start-up
+    window ("The current node timed out during startup").
     """
     if ray.is_initialized():
         return False
-    try:
-        if address is None:
-            ray.init(num_cpus=num_cpus, object_store_memory=object_store_mb * 2**20, include_dashboard=False,
-                     log_to_driver=False, configure_logging=False)
-        else:
-            ray.init(address=address, log_to_driver=False, configure_logging=False)
-    except (ConnectionError, RuntimeError, ValueError, TimeoutError) as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        where = "--ray-address " + address if address else "the local Ray"
-        raise RayConnectError(f"{where}: cannot connect to Ray: {first}") from None
-    return True
+    where = "--ray-address " + address if address else "the local Ray"
+    tries = attempts if address is None else 1
+    for attempt in range(1, tries + 1):
+        try:
+            if address is None:
+                # "local": a new Ray of our own, never a cluster some other "ray start" left running here
+                ray.init(address="local", num_cpus=num_cpus, object_store_memory=object_store_mb * 2**20,
+                         include_dashboard=False, log_to_driver=False, configure_logging=False)
+            else:
+                ray.init(address=address, log_to_driver=False, configure_logging=False)
+            return True
+        except Exception as exc:  # ray.init raises bare Exceptions for start-up time-outs
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            if ray.is_initialized():
+                ray.shutdown()
+            if attempt == tries:
+                raise RayConnectError(f"{where}: cannot connect to Ray: {first}") from None
+            log.warning("%s did not start (%s); trying again (%d of %d)", where, first, attempt + 1, tries)
+    raise AssertionError("unreachable")
 
 
 def trial_record(trial: Trial, runs_dir: Path) -> TrialRecord:
