@@ -56,9 +56,12 @@ def connect(address: str | None, num_cpus: int | None, object_store_mb: int, att
     for attempt in range(1, tries + 1):
         try:
             if address is None:
-                # "local": a new Ray of our own, never a cluster some other "ray start" left running here
+                # "local": a new Ray of our own, never a cluster some other "ray start" left running here.
+                # worker_niceness 0: the trials run at the command's own priority (Ray's default adds
+                # 15, which on a shared machine leaves the trials a few per cent of a core).
                 ray.init(address="local", num_cpus=num_cpus, object_store_memory=object_store_mb * 2**20,
-                         include_dashboard=False, log_to_driver=False, configure_logging=False)
+                         include_dashboard=False, log_to_driver=False, configure_logging=False,
+                         _system_config={"worker_niceness": 0})
             else:
                 ray.init(address=address, log_to_driver=False, configure_logging=False)
             return True
