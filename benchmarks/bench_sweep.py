@@ -47,7 +47,8 @@ def timed(command: list[str], log: Path) -> float:
         code = subprocess.run(command, cwd=ROOT, env=env, stdout=handle, stderr=subprocess.STDOUT).returncode
     wall = time.perf_counter() - t0
     if code != 0:
-        raise SystemExit(f"{' '.join(command)} exited with {code}; see {log}")
+        tail = "\n".join(log.read_text().strip().splitlines()[-5:])
+        raise SystemExit(f"{' '.join(command[:4])} ... exited with {code}:\n{tail}")
     return wall
 
 

@@ -28,7 +28,10 @@ NODE = {"num_cpus": 1, "object_store_memory": 80 * 2**20}  # Ray's smallest obje
 @pytest.fixture
 def cluster():
     """A head node and a second node, one CPU each; the driver is connected to the head."""
-    nodes = Cluster(initialize_head=True, head_node_args={**NODE, "include_dashboard": False})
+    # worker_niceness 0: the trials run at the test's priority (Ray's default adds 15, which
+    # starves them while the rest of the suite runs beside them)
+    nodes = Cluster(initialize_head=True, head_node_args={**NODE, "include_dashboard": False,
+                                                          "_system_config": {"worker_niceness": 0}})
     try:
         nodes.add_node(wait=False, **NODE)  # the driver connects while the second node starts
         ray.init(address=nodes.address, log_to_driver=False)

@@ -68,6 +68,7 @@ class SweepPlan:
     scheduler: str
     reduction_factor: float
     ray_address: str | None
+    report_only: bool
     num_cpus: int | None
     cpus_per_trial: float
     max_concurrent: int | None
@@ -116,6 +117,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-starts", type=int, default=10, help="start points per validation scene (default %(default)s)")
     p.add_argument("--search-seed", type=int, default=0, help="seed of the random / Optuna draws (default %(default)s)")
     p.add_argument("--checkpoint-freq", type=int, default=10_000, help="checkpoint every N steps (default %(default)s)")
+    p.add_argument("--report-only", action="store_true",
+                   help="only rewrite summary.md, reports.csv and the figure from --out's trials.csv (no Ray; "
+                        "e.g. while the sweep runs elsewhere)")
     ray_group = p.add_argument_group("Ray")
     ray_group.add_argument("--ray-address", default=None, metavar="auto|HOST:PORT",
                            help="join a running Ray cluster (default: start a local Ray here)")
@@ -227,7 +231,8 @@ def plan_from_args(args: argparse.Namespace, argv: Sequence[str]) -> SweepPlan:
     return SweepPlan(
         out=out, space=space, points=tuple(points), setup=setup, search=args.search, samples=samples,
         seeds=args.seeds, search_seed=args.search_seed, scheduler=args.scheduler,
-        reduction_factor=args.reduction_factor, ray_address=args.ray_address, num_cpus=args.num_cpus,
+        reduction_factor=args.reduction_factor, ray_address=args.ray_address, report_only=args.report_only,
+        num_cpus=args.num_cpus,
         cpus_per_trial=args.cpus_per_trial, max_concurrent=args.max_concurrent,
         object_store_mb=args.object_store_mb, verbose=0 if args.quiet else 1, identity=identity,
     )
@@ -257,6 +262,11 @@ def run_sweep(plan: SweepPlan) -> int:
     interrupted with unfinished trials)."""
     from needlesim.training import sweep_results
 
+    if plan.report_only:
+        if not (plan.out / SWEEP_FILE).is_file() or not (plan.out / sweep_results.TRIALS_FILE).is_file():
+            raise SweepError(f"--report-only: {plan.out} holds no sweep with a {sweep_results.TRIALS_FILE} yet")
+        claim_folder(plan)  # the same sweep, or a one-line error naming what differs
+        return write_report(plan)
     try:  # lazy: Ray Tune takes seconds to import and is needed only once the arguments are checked
         from needlesim.training import sweep_tune
     except ImportError as exc:
@@ -277,16 +287,25 @@ def run_sweep(plan: SweepPlan) -> int:
                              verbose=plan.verbose)
     finally:
         sweep_tune.shutdown(started_here)
+    return write_report(plan)
+
+
+def write_report(plan: SweepPlan) -> int:
+    """Write the summary, the reports table and the figure from ``trials.csv``; print where they
+    are; returns 130 when trials are unfinished (the command resumes them), else 0."""
+    from needlesim.training import sweep_results
+
     trials = sweep_results.read_trials(plan.out / sweep_results.TRIALS_FILE)
+    command = shlex.join(a for a in plan.setup.command if a != "--report-only")
     info = sweep_results.SweepInfo(
         algo=plan.setup.algo, names=plan.space.names, timesteps=int(plan.setup.base["n_timesteps"]),
         seeds=plan.seeds, search=plan.search, scheduler=plan.scheduler, val_scenes=len(plan.setup.val_scenes),
-        eval_starts=plan.setup.eval_starts, command=shlex.join(plan.setup.command))
+        eval_starts=plan.setup.eval_starts, command=command)
     sweep_results.write_outputs(plan.out, trials, info)
     unfinished = int((trials["status"] == "unfinished").sum())
     print(f"sweep folder: {plan.out} ({len(trials)} trials; summary: {plan.out / sweep_results.SUMMARY_FILE})")
     if unfinished:
-        print(f"{unfinished} trials unfinished; run the same command again to resume:\n  {shlex.join(plan.setup.command)}")
+        print(f"{unfinished} trials unfinished; run the same command again to resume:\n  {command}")
         return EXIT_INTERRUPTED
     return 0
 

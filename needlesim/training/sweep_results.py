@@ -179,7 +179,9 @@ def _pct(value: float) -> str:
 
 
 def _ci(row: pd.Series) -> str:
-    return "n/a (one seed)" if not np.isfinite(row["ci_low"]) else f"{_pct(row['ci_low'])} - {_pct(row['ci_high'])}"
+    if not np.isfinite(row["ci_low"]):
+        return "n/a (one seed)" if row["completed"] == 1 else "n/a"
+    return f"{_pct(row['ci_low'])} - {_pct(row['ci_high'])}"
 
 
 def summary_markdown(trials: pd.DataFrame, info: SweepInfo) -> str:
