@@ -151,3 +151,27 @@ def test_summary_names_the_best_config_with_its_seeds_ci() -> None:
     assert "**c1** (learning_rate=0.001): mean validation success **70.0 %**" in text
     assert "| c2 | 0.01 | 0/2 | n/a |" in text
     assert "6 trials: 4 completed, 1 stopped, 0 error, 1 unfinished" in text
+
+
+def test_report_only_rewrites_the_summary_from_trials_csv_without_ray(tmp_path, scenes, capsys) -> None:
+    from needlesim.training.sweep import build_parser, claim_folder, plan_from_args
+    from needlesim.training.sweep_results import write_csv
+
+    space = write(tmp_path / "space.yaml", "learning_rate: [3.0e-4, 1.0e-3]\n")
+    argv = ["--algo", "ppo", "--space", str(space), "--search", "grid", "--seeds", "2", "--scenes", *scenes,
+            "--val-scenes", "1", "--out", str(tmp_path / "sweep")]
+    plan = plan_from_args(build_parser().parse_args(argv), argv)
+    assert claim_folder(plan) is False and claim_folder(plan) is True  # written once, then recognised
+    records = [record("a_0", 3e-4, 0, "completed", 0.25), record("a_1", 1e-3, 0, "completed", 0.5),
+               record("a_2", 3e-4, 1, "completed", 0.35), record("a_3", 1e-3, 1, "unfinished", None)]
+    write_csv(plan.out / "trials.csv", trials_frame(records, plan.space.names, plan.points))
+    assert main([*argv, "--report-only"]) == 130  # one trial is unfinished: the command resumes it
+    text = (plan.out / "summary.md").read_text()
+    assert "**c0** (learning_rate=0.0003): mean validation success **30.0 %**" in text
+    assert "--report-only" not in text
+    assert (plan.out / "success_vs_budget.png").is_file()
+    assert "1 trials unfinished; run the same command again to resume" in capsys.readouterr().out
+    other = ["--algo", "ppo", "--space", str(space), "--search", "grid", "--seeds", "3", "--scenes", *scenes,
+             "--val-scenes", "1", "--out", str(tmp_path / "sweep"), "--report-only"]
+    assert main(other) == 2
+    assert "holds another sweep (it differs in: seeds)" in capsys.readouterr().err
