@@ -124,60 +124,41 @@ def arc_sphere_entry_local(
     """:func:`arc_sphere_entry_batch` from the sphere centres already in each step's rolled
     tip frame: ``(tx, ty, tz)`` (N,) mm each (``t = frame^T (centre - start)``) -> (N,)
     fractions (``inf`` where the arc misses the sphere). ``length`` and ``kappa`` may be (N,)
-    arrays (one per step: the execution-noise form; every such step is taken as an arc)."""
-    if np.ndim(kappa) or np.ndim(length):
-        return _arc_sphere_entry_arrays(tx, ty, tz, radius, np.asarray(length, dtype=np.float64),
-                                        np.asarray(kappa, dtype=np.float64))
+    arrays (one per step: the execution-noise form; every such step is taken as an arc, a
+    curvature below 1e-9 mm^-1 as 1e-9)."""
     r2 = radius * radius
     t2 = tx * tx + ty * ty + tz * tz
     out = np.full(tx.shape[0], np.inf)
     with np.errstate(invalid="ignore", divide="ignore"):
-        if kappa * length < _STRAIGHT:
+        if np.ndim(kappa) or np.ndim(length):
+            _arc_entries(tx, ty, tz, r2, np.broadcast_to(length, tx.shape),
+                         np.broadcast_to(np.maximum(kappa, 1e-9), tx.shape), out)
+        elif kappa * length < _STRAIGHT:
             disc = tz * tz - t2 + r2
             s = tz - np.sqrt(np.where(disc >= 0.0, disc, np.nan))
             ok = (disc >= 0.0) & (s >= 0.0) & (s <= length)
             out[ok] = s[ok] / length
         else:
-            big_r = 1.0 / kappa
-            a = big_r - ty
-            rho = np.hypot(a, tz)
-            w2 = tx * tx + a * a + tz * tz
-            cos_limit = (w2 + big_r * big_r - r2) / (2.0 * big_r * rho)
-            phi = np.mod(
-                np.arctan2(tz, a) - np.arccos(np.clip(cos_limit, -1.0, 1.0)), 2.0 * np.pi
-            )
-            angle = kappa * length
-            ok = (rho > 0.0) & (cos_limit <= 1.0) & (phi <= angle)
-            out[ok] = phi[ok] / angle
-            centred = rho == 0.0
-            out[centred & (big_r * big_r <= r2)] = 0.0
+            _arc_entries(tx, ty, tz, r2, np.broadcast_to(length, tx.shape), np.broadcast_to(kappa, tx.shape), out)
     out[t2 <= r2] = 0.0
     return out
 
 
-def _arc_sphere_entry_arrays(tx: np.ndarray, ty: np.ndarray, tz: np.ndarray, radius: float,
-                             length: np.ndarray, kappa: np.ndarray) -> np.ndarray:
-    """:func:`arc_sphere_entry_local` with per-step (N,) lengths and curvatures, each > 0
-    (the arc's closed form; a curvature below 1e-9 mm^-1 is taken as 1e-9)."""
-    r2 = radius * radius
-    t2 = tx * tx + ty * ty + tz * tz
-    out = np.full(tx.shape[0], np.inf)
-    kappa = np.broadcast_to(np.maximum(kappa, 1e-9), tx.shape)
-    length = np.broadcast_to(length, tx.shape)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        big_r = 1.0 / kappa
-        a = big_r - ty
-        rho = np.hypot(a, tz)
-        w2 = tx * tx + a * a + tz * tz
-        cos_limit = (w2 + big_r * big_r - r2) / (2.0 * big_r * rho)
-        phi = np.mod(np.arctan2(tz, a) - np.arccos(np.clip(cos_limit, -1.0, 1.0)), 2.0 * np.pi)
-        angle = kappa * length
-        ok = (rho > 0.0) & (cos_limit <= 1.0) & (phi <= angle)
-        out[ok] = phi[ok] / angle[ok]
-        centred = rho == 0.0
-        out[centred & (big_r * big_r <= r2)] = 0.0
-    out[t2 <= r2] = 0.0
-    return out
+def _arc_entries(tx: np.ndarray, ty: np.ndarray, tz: np.ndarray, r2: float, length: np.ndarray,
+                 kappa: np.ndarray, out: np.ndarray) -> None:
+    """The arc case of :func:`arc_sphere_entry_local` (lengths and curvatures (N,), > 0):
+    writes the entry fractions into ``out`` where the arc enters the sphere."""
+    big_r = 1.0 / kappa
+    a = big_r - ty
+    rho = np.hypot(a, tz)
+    w2 = tx * tx + a * a + tz * tz
+    cos_limit = (w2 + big_r * big_r - r2) / (2.0 * big_r * rho)
+    phi = np.mod(np.arctan2(tz, a) - np.arccos(np.clip(cos_limit, -1.0, 1.0)), 2.0 * np.pi)
+    angle = kappa * length
+    ok = (rho > 0.0) & (cos_limit <= 1.0) & (phi <= angle)
+    out[ok] = phi[ok] / angle[ok]
+    centred = rho == 0.0
+    out[centred & (big_r * big_r <= r2)] = 0.0
 
 
 def decide_termination(
