@@ -306,7 +306,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
         raise ValueError(f"--workers must be >= 0, got {args.workers}")
     if args.open_candidates is not None and protocol_of(args) != "open":
         raise ValueError("--open-candidates applies only to --protocol open")
-    results_file = "entry.csv" if protocol_of(args) == "entry" else "plans.csv"
+    results_file = {"entry": "entry.csv", "noisy": "noisy.csv"}.get(protocol_of(args), "plans.csv")
     if args.report_only and not (out / results_file).is_file():
         raise ValueError(f"--report-only: {out} holds no {results_file} to report on")
     with exclusive_folder(out, "--out"):  # a second evaluation into the same folder is refused
@@ -324,8 +324,6 @@ def _evaluate_into(args: argparse.Namespace, out: Path) -> int:
 
     protocol = protocol_of(args)
     if protocol == "noisy":  # issue 25: needlesim.cli.evaluate_noisy
-        if args.report_only and not (out / "noisy.csv").is_file():
-            raise ValueError(f"--report-only: {out} holds no noisy.csv to report on")
         return run_noisy(args, out, provenance(args, command_line(args)), _append_run)
     entry_protocol = protocol == "entry"
     info = provenance(args, command_line(args))

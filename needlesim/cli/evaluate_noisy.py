@@ -105,7 +105,9 @@ def run_noisy(args: argparse.Namespace, out: Path, info: dict[str, Any],
         run_noisy_protocol(problems, out, config, progress=not args.no_progress)
         append_run(out, {**info, "problems": len(problems), "executions": config.executions})
     frame = read_noisy_rows(out / "noisy.csv")
-    written = write_noisy_report(frame, out, provenance=(f"command: `{info['command']}`",
-                                                         f"machine: {info.get('machine', '')}"))
+    runs = json.loads((out / "run.json").read_text(encoding="utf-8")).get("runs", []) if (out / "run.json").is_file() else []
+    commands = [f"command: `{run['command']}` ({run.get('started_utc', '')}, {run.get('machine', '')})"
+                for run in runs if run.get("protocol") == "noisy"] or [f"command: `{info['command']}`"]
+    written = write_noisy_report(frame, out, provenance=commands)
     print(f"wrote {', '.join(str(p) for p in written.values())}")
     return 0

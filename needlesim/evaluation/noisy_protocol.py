@@ -278,6 +278,27 @@ def problem_probabilities(frame: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows).set_index("method")
 
 
+def paired_against(frame: pd.DataFrame, reference: str = "fastrrt replan") -> pd.DataFrame:
+    """Each method against ``reference`` on the same executions (problem and noise seed):
+    executions where only the method succeeded, only the reference did, and the exact
+    two-sided McNemar p-value of the difference (binomial test on the discordant pairs)."""
+    # lazy: scipy's statistics load only for the report
+    from scipy.stats import binomtest
+
+    frame = _methods(frame)
+    key = ["scene_id", "start_index", "execution"]
+    base = frame[frame["method"] == reference][key + ["success"]].rename(columns={"success": "reference"})
+    rows = []
+    for method, sub in frame[frame["method"] != reference].groupby("method"):
+        both = sub[key + ["success"]].merge(base, on=key)
+        only = int((both["success"] & ~both["reference"]).sum())
+        only_reference = int((~both["success"] & both["reference"]).sum())
+        p = binomtest(only, only + only_reference).pvalue if only + only_reference else 1.0
+        rows.append({"method": method, "pairs": len(both), "only_method": only, "only_reference": only_reference,
+                     "mcnemar_p": float(p)})
+    return pd.DataFrame(rows, columns=["method", "pairs", "only_method", "only_reference", "mcnemar_p"]).set_index("method")
+
+
 def write_noisy_report(frame: pd.DataFrame, out_dir: str | Path, *, provenance: Sequence[str] = ()) -> dict[str, Path]:
     """Write ``noisy_summary.csv``, ``noisy_report.md`` and ``noisy_boxplots.png`` into ``out_dir``."""
     if frame is None or not len(frame):
@@ -311,6 +332,10 @@ def write_noisy_report(frame: pd.DataFrame, out_dir: str | Path, *, provenance: 
               markdown_table(summary, decimals={"rate": 3, "ci_low": 3, "ci_high": 3, "target_error_median_mm": 2,
                                                 "clearance_median_mm": 2, "compute_per_step_median_ms": 3,
                                                 "compute_per_step_mean_ms": 3}, index_label="method"), "",
+              "## Paired with replanning fastrrt (the same executions)", "",
+              "`only_method` / `only_reference`: executions (same problem, same noise) that only the method / only "
+              "`fastrrt replan` got to the target; `mcnemar_p`: exact two-sided McNemar test of the difference.", "",
+              markdown_table(paired_against(frame), decimals={"mcnemar_p": 4}, index_label="method"), "",
               "## Per-problem success probability", "",
               markdown_table(probabilities, decimals=3, index_label="method"), "",
               "## Distributions of target error and clearance", "",
