@@ -194,3 +194,34 @@ def test_open_loop_replay_and_replanning_on_the_noisy_needle():
     replanned = execute_replan(noisy, TOY_START, plan, 3, replanner, every=1)
     assert replanned.replans >= 1 and replanned.online_compute_s > 0.0
     assert replanned.target_error_mm <= a.target_error_mm + 1e-9 or replanned.success
+
+
+def test_policy_actor_equals_predict_and_the_noisy_protocol_resumes(tmp_path):
+    from needlesim.evaluation.executions import PolicyActor
+    from needlesim.evaluation.noisy_protocol import NOISY_COLUMNS, NoisyConfig, run_noisy_protocol, write_noisy_report
+    from needlesim.evaluation.problems import Problem
+    from needlesim.models import load_model, policy_dir, policy_env_spec
+
+    folder = policy_dir("ppo")
+    model = load_model(folder / "model.zip", algo=policy_env_spec(folder)["algo"], device="cpu")
+    actor = PolicyActor(model)
+    rng = np.random.default_rng(0)
+    for observation in rng.uniform(-1.0, 1.0, (20,) + model.observation_space.shape).astype(np.float32):
+        assert np.array_equal(actor(observation), model.predict(observation, deterministic=True)[0])
+    scene = toy_scene()
+    problem = Problem("toy", "toy.npz", 0, tuple(TOY_START.tolist()))
+    config = NoisyConfig(executions=2, policies=(("ppo", "ppo"),))
+    frame = run_noisy_protocol([problem], tmp_path, config, load=lambda path: scene)
+    assert list(frame.columns) == list(NOISY_COLUMNS)
+    assert sorted(frame.groupby(["planner", "mode"]).size().items()) == [
+        (("fastrrt", "open-loop"), 2), (("fastrrt", "replan"), 2), (("ppo", "closed-loop"), 2)]
+    assert frame.groupby("execution")["noise_seed"].nunique().eq(1).all()  # every mode shares the noise
+    again = run_noisy_protocol([problem], tmp_path, NoisyConfig(executions=2, policies=(("ppo", "ppo"), ("ppo2", "ppo"))),
+                               load=lambda path: scene)
+    assert len(again) == len(frame) + 2 and set(again["planner"]) == {"fastrrt", "ppo", "ppo2"}
+    ppo, ppo2 = (again[again["planner"] == name].reset_index(drop=True) for name in ("ppo", "ppo2"))
+    assert ppo["target_error_mm"].tolist() == ppo2["target_error_mm"].tolist()  # seeded: the same model, the same run
+    written = write_noisy_report(again, tmp_path)
+    assert "Wilson" in written["noisy_report_md"].read_text() and written["noisy_boxplots_png"].is_file()
+    with pytest.raises(ValueError, match="needs execution noise"):
+        NoisyConfig(execution_noise="none")
