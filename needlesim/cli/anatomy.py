@@ -20,7 +20,8 @@ def _add_pipeline_options(parser: argparse.ArgumentParser) -> None:
                        help="MRA to T1: 'world' = resample through both scanner affines, 'origin' = the paper's affine "
                             "correction (T1 origin given to the MRA); a difference over 2 mm is reported (default: %(default)s)")
     group.add_argument("--overlap", type=float, default=0.9, help="tumor placement: required overlap with the T1 > 0 mask (default: %(default)s)")
-    group.add_argument("--max-tries", type=int, default=2000, help="tumor placement tries before giving up (default: %(default)s)")
+    group.add_argument("--max-tries", type=bounded_int(1, 1_000_000), default=2000,
+                       help="tumor placement tries before giving up, 1-1,000,000 (default: %(default)s)")
     group.add_argument("--tumor-outside-brain", action="store_true",
                        help="accept placements with solid-tumor voxels outside the brain mask (the paper's rule only; "
                             "by default they are rejected and redrawn)")
@@ -203,8 +204,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "prepare", help="MRI files (IXI T1 + FastSurfer aseg, MRA, BraTS seg) -> prepared scenes",
         description="Run the paper's data preparation (III-A): conform to 256^3 at 1 mm RAS, ventricles and "
-                    "brain-stem from the FastSurfer segmentation, vessels = MRA > 67 %% of its maximum, tumor "
-                    "placed above the brain-stem centroid with > 90 %% overlap; writes Scene .npz files.")
+                    "brain-stem from the FastSurfer segmentation, vessels = MRA > 67 % of its maximum, tumor "
+                    "placed above the brain-stem centroid with > 90 % overlap; writes Scene .npz files.")
     one = p.add_argument_group("one subject")
     one.add_argument("--t1", help="T1 volume (.nii/.nii.gz/.mgz), e.g. IXI002-Guys-0828-T1.nii.gz")
     one.add_argument("--aseg", help="FastSurfer segmentation: <sid>/mri/aparc.DKTatlas+aseg.deep.mgz (or aseg.mgz)")
