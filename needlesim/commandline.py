@@ -9,6 +9,7 @@ take the options of :func:`common_options` (an argparse *parent* parser):
 - ``-q`` / ``--quiet``: warnings and errors only, and no progress bars (``-qq``: errors only).
   ``--quiet`` is also the old spelling of the progress switch, so it keeps turning bars off;
 - ``--no-progress``: no progress bars, messages unchanged (the one spelling of the switch).
+  Bars are drawn only when stderr is a terminal: a log file or a pipe gets the messages alone.
 
 Modules log through ``logging.getLogger(__name__)``; :func:`configure_logging` sends the
 ``needlesim`` and ``training`` loggers to stderr (results stay on stdout, so
@@ -17,7 +18,8 @@ Modules log through ``logging.getLogger(__name__)``; :func:`configure_logging` s
 
 One error rule for every command (:func:`run_command`): a needlesim error (``ValueError``,
 ``OSError``: bad input, a missing or malformed file) is printed as one ``error:`` line naming
-the argument or file, exit code 2; Ctrl-C exits 130; any other exception is a bug and is
+the argument or file, exit code 2; so is a library of a missing optional extra (one line naming
+the extra to install, :mod:`needlesim.extras`); Ctrl-C exits 130; any other exception is a bug and is
 printed with its traceback and a request to report it, exit code 1.
 
 Counts and rates take :func:`bounded_int` / :func:`bounded_float` as their argparse ``type``:
@@ -28,15 +30,19 @@ and its range, which the flag's ``--help`` states too.
 from __future__ import annotations
 
 import argparse
+import difflib
 import logging
 import math
 import os
 import sys
 import traceback
-from typing import Callable
+from typing import Callable, Sequence
 
-__all__ = ["LOGGERS", "USER_ERRORS", "apply_common_options", "bounded_float", "bounded_int", "common_options",
-           "configure_logging", "run_cli", "run_command", "show_progress"]
+from needlesim.extras import missing_extra_message
+
+__all__ = ["LOGGERS", "USER_ERRORS", "apply_common_options", "bounded_float", "bounded_int", "choice_of",
+           "common_options", "configure_logging", "did_you_mean", "run_cli", "run_command", "show_progress",
+           "stderr_is_terminal"]
 
 USER_ERRORS: tuple[type[Exception], ...] = (ValueError, OSError)
 """Exceptions that mean bad input (a wrong option, a missing, unreadable or malformed file, an
@@ -101,12 +107,21 @@ def configure_logging(verbosity: int) -> None:
 
 
 def apply_common_options(args: argparse.Namespace) -> argparse.Namespace:
-    """Configure logging from ``args.verbose``/``args.quiet`` and fold ``--quiet`` into
-    ``args.no_progress`` (so a handler only reads ``args.no_progress``)."""
+    """Configure logging from ``args.verbose``/``args.quiet`` and fold ``--quiet``, and a stderr
+    that is no terminal, into ``args.no_progress`` (so a handler only reads ``args.no_progress``)."""
     verbose, quiet = getattr(args, "verbose", 0), getattr(args, "quiet", 0)
     configure_logging(verbose - quiet)
-    args.no_progress = bool(getattr(args, "no_progress", False) or quiet)
+    # Bars redraw with \r: on a log file or a pipe they are noise, so only a terminal gets them.
+    args.no_progress = bool(getattr(args, "no_progress", False) or quiet or not stderr_is_terminal())
     return args
+
+
+def stderr_is_terminal() -> bool:
+    """Whether stderr (where bars and messages go) is a terminal."""
+    try:
+        return sys.stderr.isatty()
+    except (AttributeError, ValueError):  # replaced or closed stream
+        return False
 
 
 def show_progress(args: argparse.Namespace) -> bool:
@@ -131,6 +146,14 @@ def run_command(command: str, handler: Callable[[], int]) -> int:
     except KeyboardInterrupt:
         logger.error("%s: interrupted", command)
         return EXIT_INTERRUPTED
+    except ModuleNotFoundError as error:
+        message = missing_extra_message(error, "this command")
+        if message is None:
+            sys.stderr.write(traceback.format_exc())
+            logger.error("%s: internal error: %s", command, error)
+            return EXIT_BUG
+        logger.error("%s: error: %s", command, message)
+        return EXIT_USAGE
     except Exception:  # noqa: BLE001 - the one place a bug is reported as one
         sys.stderr.write(traceback.format_exc())
         logger.error("%s: internal error: this is a bug in needlesim %s, not a problem with your input; "
@@ -197,12 +220,41 @@ def bounded_float(low: float | None, high: float | None, *, low_open: bool = Fal
     return parse
 
 
+def did_you_mean(name: str, choices: Sequence[str]) -> str:
+    """``"; did you mean 'rrt'?"`` for the choice closest to a mistyped ``name`` (difflib), or ``""``."""
+    guess = difflib.get_close_matches(str(name).lower(), list(choices), n=1, cutoff=0.5)
+    return f"; did you mean {guess[0]!r}?" if guess else ""
+
+
+def choice_of(choices: Sequence[str], what: str) -> Callable[[str], str]:
+    """An argparse ``type=`` for a name out of ``choices`` (use with ``choices=`` too): a
+    mistyped name is refused with the closest choice suggested
+    (``argument --planner: unknown planner 'rtt'; did you mean 'rrt'?``)."""
+
+    def parse(text: str) -> str:
+        if text.lower() in choices:
+            return text.lower()
+        raise argparse.ArgumentTypeError(f"unknown {what} {text!r}{did_you_mean(text, choices)} "
+                                         f"(choose from {', '.join(choices)})")
+
+    parse.__name__ = what  # argparse names the type in its own messages
+    return parse
+
+
 def run_cli(main: Callable[[], int]) -> int:
-    """Run ``main`` and flush stdout; a closed pipe gives exit code 141 and no traceback."""
+    """Run ``main`` and flush stdout; a closed pipe gives exit code 141 and no traceback, a
+    missing optional extra raised outside :func:`run_command` (a trainer's imports) one
+    ``error:`` line naming it (:mod:`needlesim.extras`) and exit 2."""
     try:
         code = main()
         sys.stdout.flush()
         return code
+    except ModuleNotFoundError as error:
+        message = missing_extra_message(error, "this command")
+        if message is None:
+            raise
+        print(f"error: {message}", file=sys.stderr)
+        return EXIT_USAGE
     except BrokenPipeError:
         # Python flushes stdout again at exit: point it at /dev/null so that flush is silent.
         try:

@@ -11,6 +11,8 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 from dataclasses import replace
+from needlesim.commandline import choice_of
+from needlesim.planners.base import PLANNER_NAMES
 from needlesim.task import PAPER_TASK
 import numpy as np
 
@@ -22,6 +24,7 @@ log = logging.getLogger(__name__)
 
 __all__ = ["register"]
 
+_PLANNER = choice_of(PLANNER_NAMES, "planner")  # a typo'd name gets the closest one suggested
 _VIEW_NAMES = ("auto", "lateral", "anterior", "superior", "orbit")
 
 
@@ -40,15 +43,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "which is chosen by default when no display is present."
         ),
     )
-    render.add_argument("--scene", required=True, help="prepared scene file (.npz)")
+    render.add_argument("--scene", required=True, help="prepared scene file (.npz), or default (the shipped scene)")
     source = render.add_mutually_exclusive_group(required=True)
     source.add_argument("--plan", help="plan JSON (Plan.save_json) to render")
     source.add_argument("--planner", nargs="+", metavar="NAME", help="plan with these planners, then render")
     source.add_argument("--compare", nargs="+", metavar="PLAN", help="plan JSONs to compare in one PNG")
     render.add_argument("--out", required=True, help="output: .mp4 or .gif (video) or .png")
     render.add_argument("--start", nargs=3, type=float, metavar=("X", "Y", "Z"),
-                        help="--planner start point, scene mm (default: drawn from the paper's start region, "
-                             "the first of 64 draws that can reach the target)")
+                        help="--planner start point, scene mm (default: the scene's 'start' landmark, else the "
+                             "first of 64 draws from the paper's start region that can reach the target)")
     render.add_argument("--seed", type=int, default=0, help="seed for drawing the start point (default 0)")
     render.add_argument("--model", help="trained policy file for sac/ppo/ddpg (sets model_path)")
     render.add_argument("--planner-option", action="append", default=[], metavar="KEY=VALUE",
@@ -77,13 +80,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "--planner-option NAME.model_path=FILE says otherwise."
         ),
     )
-    compare.add_argument("--scene", required=True, help="prepared scene file (.npz)")
-    compare.add_argument("--planners", nargs="+", required=True, metavar="NAME",
+    compare.add_argument("--scene", required=True, help="prepared scene file (.npz), or default (the shipped scene)")
+    compare.add_argument("--planners", nargs="+", required=True, metavar="NAME", type=_PLANNER,
                          help="planner names, e.g. ddpg ppo rrt sac")
     compare.add_argument("--out", required=True, help="output PNG")
     compare.add_argument("--start", nargs=3, type=float, metavar=("X", "Y", "Z"),
-                         help="start point, scene mm (default: drawn from the scene's start region, the first "
-                              "of 64 draws that can reach the target)")
+                         help="start point, scene mm (default: the scene's 'start' landmark, else the first of "
+                              "64 draws from the scene's start region that can reach the target)")
     compare.add_argument("--seed", type=int, default=0, help="seed for drawing the start point (default 0)")
     compare.add_argument("--planner-option", action="append", default=[], metavar="KEY=VALUE",
                          help="planner config field, KEY=VALUE for all or NAME.KEY=VALUE for one (rrt.time_limit=5)")
@@ -101,7 +104,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "its entry point, the target sphere, and a legend entry per structure to toggle it."
         ),
     )
-    view.add_argument("--scene", required=True, help="prepared scene file (.npz)")
+    view.add_argument("--scene", required=True, help="prepared scene file (.npz), or default (the shipped scene)")
     view.add_argument("--plan", nargs="*", default=[], metavar="PLAN", help="plan JSON(s) to show")
     view.add_argument("--out", required=True, help="output .html")
     view.add_argument("--max-triangles", type=int, default=150_000,
@@ -109,7 +112,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                            "about 10 MB of HTML; 0 keeps all)")
     view.add_argument("--no-brain", action="store_true", help="leave out the brain surface")
     view.add_argument("--no-clip", action="store_true", help="keep obstacle parts outside the brain mask")
-    view.add_argument("--title", help="page title (default: the scene file name)")
+    view.add_argument("--title", help="page and figure title (default: the scene file name and the plans' planners)")
     view.add_argument("--screenshot", metavar="PNG",
                       help="also open the page in headless Chromium and save a screenshot (needs chromium)")
     view.set_defaults(func=_guarded(_view))
@@ -118,14 +121,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "slices",
         help="axial, coronal and sagittal slices through the target with labels and plans (PNG)",
     )
-    slices.add_argument("--scene", required=True, help="prepared scene file (.npz)")
+    slices.add_argument("--scene", required=True, help="prepared scene file (.npz), or default (the shipped scene)")
     slices.add_argument("--plan", nargs="+", default=[], metavar="PLAN", help="plan JSON(s) to overlay")
     slices.add_argument("--out", required=True, help="output PNG")
     slices.add_argument("--t1", help="intensity volume (.nii/.nii.gz/.mgz) as background, e.g. the subject's T1; "
                         "resampled onto the scene grid through its affine")
     slices.add_argument("--center", nargs=3, type=float, metavar=("X", "Y", "Z"),
                         help="point the slices pass through, scene mm (default: the target)")
-    slices.add_argument("--slab", type=float, default=4.0, help="slab (mm) within which a path is drawn solid")
+    slices.add_argument("--slab", type=bounded_float(0.0, 1000.0, low_open=True), default=4.0,
+                        help="slab (mm, at most 1000) within which a path is drawn solid")
     slices.set_defaults(func=_guarded(_slices))
 
 
@@ -139,7 +143,8 @@ def _add_view_options(parser: argparse.ArgumentParser) -> None:
                         help=f"frame height in pixels, 16-{MAX_VIDEO_SIDE} (default 480)")
     parser.add_argument("--max-triangles", type=int, default=100_000,
                         help="decimate the meshes to about this many triangles (default 100000; 0 keeps all)")
-    parser.add_argument("--zoom", type=float, default=1.0, help="move the camera closer (> 1) or away (< 1)")
+    parser.add_argument("--zoom", type=bounded_float(0.0, 100.0, low_open=True), default=1.0,
+                        help="move the camera closer (> 1) or away (< 1), at most 100")
     parser.add_argument("--no-brain", action="store_true", help="leave out the translucent brain surface")
     parser.add_argument("--no-clip", action="store_true",
                         help="keep obstacle parts outside the brain mask (default: clipped at the brain)")
@@ -207,18 +212,16 @@ def _planner_options(args: argparse.Namespace, name: str) -> dict[str, Any]:
 
 
 def _reachable_start(scene: Any, seed: int, candidates: int = 64) -> Any:
-    """A start from the scene's start region (paper III-B4) that passes the reachability test
-    (``needlesim.reachability.reachable_mask``, as training draws them); the first draw if none does."""
+    """The scene's "start" landmark, else the first of ``candidates`` starts from the start region
+    (paper III-B4) that the solvability oracle does not prove unsolvable; the first draw if none."""
 
     # lazy: keeps `needlesim --help` fast (loads FCL, trimesh, scipy)
-    from needlesim.entry import sample_start_points
-    from needlesim.reachability import reachable_mask
+    from needlesim.entry import sample_start_points, scene_start
 
-    points = sample_start_points(scene, candidates, np.random.default_rng(seed))
-    target = scene.landmarks["target"]
-    ok = reachable_mask(points, (0.0, 0.0, -1.0), target, kappa=PAPER_TASK.kappa,
-                        target_radius=PAPER_TASK.target_radius, max_insertion=PAPER_TASK.max_insertion)
-    return points[int(np.argmax(ok))] if ok.any() else points[0]
+    try:
+        return scene_start(scene, seed=seed, draws=candidates)
+    except ValueError:
+        return sample_start_points(scene, 1, np.random.default_rng(seed))[0]
 
 
 def _plan_with(scene: Any, args: argparse.Namespace) -> list[Any]:
@@ -284,14 +287,15 @@ def _view(args: argparse.Namespace) -> int:
     plans = load_plans(scene, args.plan, "--plan")
     config = ViewerConfig(max_triangles=args.max_triangles or None, show_brain=not args.no_brain,
                           clip_to_brain=not args.no_clip)
-    out = write_viewer(scene, plans, args.out, config, title=args.title or Path(args.scene).stem,
-                       plan_names=[str(p) for p in args.plan])
+    planners = ", ".join(dict.fromkeys(plan.planner for plan in plans))
+    title = args.title or (f"{Path(args.scene).stem}: {planners}" if planners else Path(args.scene).stem)
+    out = write_viewer(scene, plans, args.out, config, title=title, plan_names=[str(p) for p in args.plan])
     print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)")
     if args.screenshot:
         # lazy: keeps `needlesim --help` fast
         from needlesim.render.browser import screenshot
 
-        screenshot(out, args.screenshot, config.width, config.height)
+        screenshot(out, args.screenshot)  # Chromium's default window; the page fills it
         print(f"wrote {args.screenshot} (headless Chromium)")
     return 0
 

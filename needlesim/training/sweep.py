@@ -270,7 +270,7 @@ def run_sweep(plan: SweepPlan) -> int:
     try:  # lazy: Ray Tune takes seconds to import and is needed only once the arguments are checked
         from needlesim.training import sweep_tune
     except ImportError as exc:
-        raise SweepError(f"the sweep needs Ray Tune ({exc}); pip install 'needlesim[ray]'") from None
+        raise SweepError(f"the sweep needs the 'ray' extra ({exc}): pip install 'needlesim[ray]'") from None
     resumed = claim_folder(plan)
     log.info("%s sweep of %s: %d configurations x %d seeds, %d steps each, %d training + %d validation scenes -> %s",
              "resuming the" if resumed else "starting a", plan.setup.algo.upper(), plan.samples, plan.seeds,
