@@ -39,8 +39,9 @@ from typing import Any
 from dataclasses import asdict
 from needlesim import __version__
 from needlesim.cli.evaluate_noisy import add_noisy_arguments, run_noisy
-from needlesim.commandline import bounded_int
-from needlesim.limits import MAX_CANDIDATES, MAX_STARTS_PER_SCENE, check_memory
+from needlesim.commandline import bounded_float, bounded_int, choice_of
+from needlesim.limits import MAX_CANDIDATES, MAX_STARTS_PER_SCENE, MAX_TIME_LIMIT_S, check_memory
+from needlesim.planners.base import PLANNER_NAMES
 import numpy
 
 log = logging.getLogger(__name__)
@@ -68,15 +69,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "validate and measure each plan, and write plans.csv, starts.csv, tables, statistics, box plots "
         "and report.md into --out. Resumable: re-run the same command to continue.")
     parser.add_argument("--planners", nargs="+", default=None, metavar="NAME",
+                        type=choice_of(PLANNER_NAMES, "planner"),
                         help=f"planner names (default: {' '.join(DEFAULT_PLANNERS)}, skipping policies "
                              "without a model file)")
     parser.add_argument("--scenes", nargs="+", default=None, metavar="SCENES",
-                        help="'test' (default: the cohort's 68 test scenes), 'train', 'test:N' (its first N), "
+                        help="'test' (default: the cohort's 68 test scenes), 'train', 'test:N' (its first N), default (the shipped scene), "
                              "or scene files / folders of .npz scenes")
     parser.add_argument("--starts-per-scene", type=bounded_int(1, MAX_STARTS_PER_SCENE), default=None, metavar="N",
                         help=f"start points per scene, the same for every planner, 1-{MAX_STARTS_PER_SCENE:,} "
                              "(default 10, paper)")
-    parser.add_argument("--rrt-time-limit", type=float, default=None, metavar="S",
+    parser.add_argument("--rrt-time-limit", type=bounded_float(0.0, MAX_TIME_LIMIT_S, low_open=True), default=None,
+                        metavar="S",
                         help="time limit per plan of the OMPL planners, s (default: OMPLConfig's)")
     parser.add_argument("--planner-option", action="append", default=[], metavar="NAME.KEY=VALUE",
                         help="extra planner config field, e.g. sac.model_path=models/sac.zip; repeatable")
@@ -306,7 +309,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
         raise ValueError(f"--workers must be >= 0, got {args.workers}")
     if args.open_candidates is not None and protocol_of(args) != "open":
         raise ValueError("--open-candidates applies only to --protocol open")
-    results_file = "entry.csv" if protocol_of(args) == "entry" else "plans.csv"
+    results_file = {"entry": "entry.csv", "noisy": "noisy.csv"}.get(protocol_of(args), "plans.csv")
     if args.report_only and not (out / results_file).is_file():
         raise ValueError(f"--report-only: {out} holds no {results_file} to report on")
     with exclusive_folder(out, "--out"):  # a second evaluation into the same folder is refused
@@ -324,8 +327,6 @@ def _evaluate_into(args: argparse.Namespace, out: Path) -> int:
 
     protocol = protocol_of(args)
     if protocol == "noisy":  # issue 25: needlesim.cli.evaluate_noisy
-        if args.report_only and not (out / "noisy.csv").is_file():
-            raise ValueError(f"--report-only: {out} holds no noisy.csv to report on")
         return run_noisy(args, out, provenance(args, command_line(args)), _append_run)
     entry_protocol = protocol == "entry"
     info = provenance(args, command_line(args))

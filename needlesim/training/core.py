@@ -23,6 +23,7 @@ import logging
 import platform
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,7 +34,7 @@ import torch
 import yaml
 from stable_baselines3 import HerReplayBuffer
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.callbacks import CallbackList
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoardOutputFormat
 from stable_baselines3.common.noise import (
     ActionNoise,
@@ -243,12 +244,17 @@ def run_completed(out: Path) -> bool:
     return status == "completed" and (out / "model.zip").is_file()
 
 
-def train(opts: RunOptions) -> RunResult:
-    """Train (or resume) one run and evaluate it; see the module docstring for the folder layout."""
+def train(opts: RunOptions, extra_callbacks: Sequence[BaseCallback] = ()) -> RunResult:
+    """Train (or resume) one run and evaluate it; see the module docstring for the folder layout.
+
+    ``extra_callbacks`` run after the trainer's own (e.g. the sweep's periodic validation report)."""
     cfg = opts.config
     out = Path(opts.out)
     needle = envs.is_needle_env(cfg.env_id)
     env = envs.make_vec_env(cfg, opts.train_scenes if needle else None, opts.seed)
+    log.debug("train: %s on %s (%d scene files), %d envs, observation %s, seed %d, device %s, %d steps to %s",
+              cfg.algo, cfg.env_id, len(opts.train_scenes), env.num_envs, cfg.observation, opts.seed, opts.device,
+              cfg.n_timesteps, out)
     if needle:
         envs.preload_scenes(env, opts.progress, "loading training scenes")
     env_cfg = envs.env_config(cfg).to_dict() if needle else None
@@ -276,6 +282,7 @@ def train(opts: RunOptions) -> RunResult:
         ProgressCallback(stats, cfg.n_timesteps, disable=not opts.progress),
         SafeCheckpointCallback(max(opts.checkpoint_freq // env.num_envs, 1), str(out / "checkpoints")),
         interrupt,
+        *extra_callbacks,
     ])
     t0 = time.perf_counter()
     if finishing:  # killed after its last checkpoint: only the final model, evaluation and summary remain
@@ -285,6 +292,8 @@ def train(opts: RunOptions) -> RunResult:
                     log_interval=1 if cfg.algo == "ppo" else 10, progress_bar=False)
     wall = time.perf_counter() - t0
     done_steps = model.num_timesteps - start
+    log.debug("train: %d steps in %.1f s (%.0f steps/s), %d episodes, success %s over the last 100",
+              done_steps, wall, done_steps / wall if wall > 0 else 0.0, stats.total_episodes, stats.mean("success"))
     if not finishing:
         save_checkpoint(model, out / "checkpoints")
     summary: dict[str, Any] = {
