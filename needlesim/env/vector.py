@@ -392,6 +392,12 @@ class VectorNeedleEnv(VectorEnv):
         """Number of scenes in the cohort."""
         return self.template.n_scenes
 
+    @property
+    def pool(self) -> list[np.ndarray] | None:
+        """The start pool, one (P, 3) mm array per scene (copies), once drawn by the first reset;
+        None without ``start_pool`` or before it."""
+        return None if self._pool is None else [starts.copy() for starts in self._pool]
+
     def _build_pool(self, rng: np.random.Generator) -> list[np.ndarray]:
         """``start_pool`` starts (P, 3) mm per scene, drawn as single-env episodes draw them."""
         return [self.template.sample_starts(index, rng, self.start_pool) for index in range(self.n_scenes)]

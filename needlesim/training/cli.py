@@ -62,7 +62,9 @@ def build_parser(algo: str) -> argparse.ArgumentParser:
     p.add_argument("--resume", type=Path, default=None, metavar="RUN_DIR",
                    help="continue the run in RUN_DIR from its newest checkpoint (with its replay buffer); "
                         "its saved config is used, --timesteps may raise the total")
-    p.add_argument("--config", type=Path, default=None, help="another RL-Zoo-style YAML config file")
+    p.add_argument("--config", type=Path, default=None,
+                   help="another RL-Zoo-style YAML config file, or a shipped one by name: paper (<algo>.yaml: the paper's "
+                        "hyperparameters, no demonstrations), demos, vector (<algo>_<name>.yaml)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key, e.g. --set learning_starts=1000 --set policy_kwargs.net_arch=[64,64] "
                         "--set env_kwargs.start_side=tumor (repeatable)")

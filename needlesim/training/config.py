@@ -56,6 +56,7 @@ RUN_KEYS = frozenset(
         "normalize",
         "vector_env",
         "start_pool",
+        "demonstrations",
     }
 )
 # Constructor arguments the trainer sets itself (from flags), never from the config.
@@ -104,6 +105,8 @@ class TrainConfig:
     normalize: Mapping[str, Any] = field(default_factory=dict)
     vector_env: bool = False
     start_pool: int = 0  # vector env only: starts drawn once per scene (needlesim.env.vector.VectorNeedleEnv)
+    # Planner demonstrations (needlesim.training.demonstrations.DemoConfig fields); empty: none.
+    demonstrations: Mapping[str, Any] = field(default_factory=dict)
 
     def to_mapping(self) -> dict[str, Any]:
         """The flat RL-Zoo mapping of this config (what :func:`config_from_mapping` reads)."""
@@ -121,13 +124,33 @@ class TrainConfig:
             out["vector_env"] = True
         if self.start_pool:
             out["start_pool"] = self.start_pool
+        if self.demonstrations:
+            out["demonstrations"] = copy.deepcopy(dict(self.demonstrations))
         return out
 
 
+# The config `python -m training.<algo>` uses without --config (the file name in CONFIG_DIR).
+DEFAULT_CONFIG_FILES = {"sac": "sac.yaml", "ppo": "ppo.yaml", "ddpg": "ddpg.yaml"}
+
+
 def default_config_path(algo: str) -> Path:
-    """Path of the shipped YAML for ``algo`` ("sac", "ppo" or "ddpg")."""
+    """Path of the shipped YAML ``python -m training.<algo>`` uses by default ("sac", "ppo" or "ddpg")."""
     _check_algo(algo)
-    return CONFIG_DIR / f"{algo}.yaml"
+    return CONFIG_DIR / DEFAULT_CONFIG_FILES[algo]
+
+
+def named_config_path(algo: str, name: str) -> Path | None:
+    """A shipped config by name: ``paper`` is ``<algo>.yaml`` (the paper's hyperparameters, no
+    demonstrations, RL-Zoo compatible), any other name ``<algo>_<name>.yaml`` (e.g. ``vector``,
+    ``demos``); None when no such file ships."""
+    _check_algo(algo)
+    path = CONFIG_DIR / (f"{algo}.yaml" if name == "paper" else f"{algo}_{name}.yaml")
+    return path if path.is_file() else None
+
+
+def shipped_config_names(algo: str) -> list[str]:
+    """The names :func:`named_config_path` knows for ``algo``."""
+    return ["paper"] + sorted(p.stem[len(algo) + 1:] for p in CONFIG_DIR.glob(f"{algo}_*.yaml"))
 
 
 def _zoo_dict_call(text: str, name: str) -> dict[str, Any]:
@@ -175,9 +198,16 @@ def from_zoo(mapping: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def load_config(algo: str, path: str | Path | None = None, overrides: Sequence[str] = ()) -> TrainConfig:
-    """Read ``path`` (default: the shipped YAML of ``algo``), apply ``key=value`` overrides, validate."""
+    """Read ``path`` (default: the shipped YAML of ``algo``; a bare name such as ``paper`` is a shipped
+    config, :func:`named_config_path`), apply ``key=value`` overrides, validate."""
     _check_algo(algo)
     path = Path(path) if path is not None else default_config_path(algo)
+    if not path.is_file() and path.suffix == "" and len(path.parts) == 1:
+        named = named_config_path(algo, str(path))
+        if named is None:
+            raise ConfigError(f"--config: {str(path)!r} is neither a file nor a shipped {algo} config "
+                              f"(names: {', '.join(shipped_config_names(algo))})")
+        path = named
     if not path.is_file():
         raise ConfigError(f"--config: file {str(path)!r} does not exist")
     try:
@@ -287,6 +317,17 @@ def config_from_mapping(algo: str, env_id: str, mapping: Mapping[str, Any]) -> T
         raise ConfigError(f"option 'start_pool' must be an integer >= 0 (starts per scene; 0: off), got {start_pool!r}")
     if start_pool and not vector_env:
         raise ConfigError("option 'start_pool' needs vector_env: true (the Python envs draw every start afresh)")
+    demonstrations = _mapping(m.pop("demonstrations", None), "demonstrations")
+    if demonstrations:
+        # lazy: the demonstrations module loads the planners (FCL, scipy), which a config check does not need
+        from needlesim.training.demonstrations import DemoConfig
+
+        try:
+            DemoConfig.from_mapping(demonstrations)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"option 'demonstrations': {exc}") from None
+        if her:
+            raise ConfigError("option 'demonstrations': not with HER (the goal-conditioned env has other observations)")
     cfg = TrainConfig(
         algo=algo,
         normalize=normalize,
@@ -305,6 +346,7 @@ def config_from_mapping(algo: str, env_id: str, mapping: Mapping[str, Any]) -> T
         hyperparams=m,
         vector_env=vector_env,
         start_pool=start_pool,
+        demonstrations=demonstrations,
     )
     _check_values(cfg)
     return cfg

@@ -57,6 +57,12 @@ from needlesim.training.callbacks import (
     save_checkpoint,
     save_model_atomic,
 )
+from needlesim.training.demonstrations import (
+    DemoConfig,
+    DemoReplayBuffer,
+    apply_demonstrations,
+    generate_demonstrations,
+)
 from needlesim.training.config import ALGORITHMS, OFF_POLICY, TrainConfig, config_from_mapping
 from needlesim.training.heldout import (
     EVAL_SEED,
@@ -139,6 +145,10 @@ def build_model(config: TrainConfig, env: VecEnv, seed: int, device: str = "auto
             kwargs["replay_buffer_class"] = HerReplayBuffer
             # The needle env's compute_reward needs each transition's info (events, step start).
             kwargs["replay_buffer_kwargs"] = {"copy_info_dict": True, **config.her_kwargs}
+        fraction = DemoConfig.from_mapping(config.demonstrations).demo_fraction if config.demonstrations else 0.0
+        if fraction > 0:  # demonstrations kept apart, a fixed share of every batch
+            kwargs["replay_buffer_class"] = DemoReplayBuffer
+            kwargs["replay_buffer_kwargs"] = {"demo_fraction": fraction}
     return cls(policy, env, policy_kwargs=sb3_policy_kwargs(config), seed=seed, device=device, verbose=0, **kwargs)
 
 
@@ -269,6 +279,9 @@ def train(opts: RunOptions) -> RunResult:
     if remaining <= 0 and not finishing:
         raise ValueError(f"--timesteps: the run already has {start} steps >= {cfg.n_timesteps}; pass a larger --timesteps")
     model.set_logger(make_logger(out, start))
+    demo_record = None
+    if needle and cfg.demonstrations and not opts.resume:  # on resume the replay buffer holds them already
+        demo_record = _learn_from_demonstrations(model, env, opts, out)
     stats = EpisodeStats(window=100)
     interrupt = GracefulInterrupt()
     callbacks = CallbackList([
@@ -296,6 +309,9 @@ def train(opts: RunOptions) -> RunResult:
         "train_collision_rate_last100": stats.mean("collision"),
         "train_scenes": len(opts.train_scenes),
     }
+    if demo_record is not None:
+        summary["demonstrations"] = demo_record
+        summary["train_wall_time_s"] = round(wall + demo_record["total_seconds"], 2)
     if interrupt.interrupted:
         summary["status"] = "interrupted"
         write_json(out / "summary.json", summary)
@@ -310,6 +326,23 @@ def train(opts: RunOptions) -> RunResult:
         summary["heldout"] = _evaluate_and_record(model, opts, out)
     write_json(out / "summary.json", summary)
     return RunResult(out, "completed", model.num_timesteps, summary)
+
+
+def _learn_from_demonstrations(model: BaseAlgorithm, env: VecEnv, opts: RunOptions, out: Path) -> dict[str, Any]:
+    """Make the planner demonstrations on the training scenes (``<out>/demonstrations.npz``) and
+    apply them to the fresh ``model`` (:mod:`needlesim.training.demonstrations`); their time is part
+    of the run's training time."""
+    t0 = time.perf_counter()
+    demo_config = DemoConfig.from_mapping(opts.config.demonstrations)
+    single = envs.make_env(opts.config, opts.train_scenes)
+    demos = generate_demonstrations(single, demo_config, progress=opts.progress, starts=envs.start_pool(env))
+    single.close()
+    demos.save(out / "demonstrations.npz")
+    record = apply_demonstrations(model, env, demos, demo_config, seed=opts.seed)
+    record["total_seconds"] = round(time.perf_counter() - t0, 2)
+    log.info("demonstrations: %d transitions from %d plans, applied in %.1f s", record["transitions"],
+             record["replayed"], record["total_seconds"])
+    return record
 
 
 def _evaluate_and_record(model: BaseAlgorithm, opts: RunOptions, out: Path) -> dict[str, Any]:

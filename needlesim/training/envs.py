@@ -9,7 +9,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
 from needlesim.env import EnvConfig, GoalNeedleSteeringEnv, NeedleSteeringEnv
@@ -151,6 +151,17 @@ class NeedleVecEnv(VecEnv):
         if indices is None:
             return list(range(self.num_envs))
         return [indices] if isinstance(indices, int) else list(indices)
+
+
+def start_pool(env: VecEnv) -> list[np.ndarray] | None:
+    """The per-scene start pools ((P, 3) mm arrays) of a :class:`NeedleVecEnv` with ``start_pool``
+    (drawn by resetting it now, with its seed), or None for any other env."""
+    while isinstance(env, VecEnvWrapper):
+        env = env.venv
+    if not isinstance(env, NeedleVecEnv) or not env.vector.start_pool:
+        return None
+    env.reset()
+    return env.vector.pool
 
 
 def preload_scenes(env: gym.Env | VecEnv, progress: bool = True, desc: str = "loading scenes") -> None:
