@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import torch
+from stable_baselines3.common.vec_env import DummyVecEnv
 
 from needlesim.atomic import atomic_write_text
 from needlesim.env import EnvConfig, NeedleSteeringEnv
@@ -69,9 +70,8 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         config = EnvConfig.from_dict({**base_env, **VARIANTS[name]})
         observed = reobserve(demos, NeedleSteeringEnv([str(q) for q in train_paths], config))
-        run_config = load_config("sac", overrides=[f"env_kwargs.{k}={v!r}".replace("'", '"')
-                                                   for k, v in VARIANTS[name].items()] + ["n_envs=1"])
-        model = build_model(run_config, envs.make_vec_env(run_config, train_paths[:1], args.seed, 1), args.seed, "cpu")
+        one = NeedleSteeringEnv([str(train_paths[0])], config)  # the variant's spaces for the networks
+        model = build_model(base, DummyVecEnv([lambda: one]), args.seed, "cpu")
         losses = behaviour_clone(model, observed, args.bc_steps, args.batch_size, args.learning_rate, args.seed)
         test_env = NeedleSteeringEnv([str(q) for q in test_paths], config)
         if starts is None:

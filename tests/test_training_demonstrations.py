@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 import yaml
 
 from needlesim.synthetic import toy_scene
@@ -23,6 +24,7 @@ from needlesim.training.demonstrations import (
     generate_demonstrations,
     plan_actions,
     seed_replay_buffer,
+    warm_up_critic,
 )
 from needlesim.training.envs import make_env, make_vec_env
 
@@ -32,8 +34,6 @@ DEMO = DemoConfig(starts_per_scene=6, time_limit=1.0, seed=0)
 @pytest.fixture(autouse=True)
 def one_torch_thread():
     """One torch thread, as the trainer runs (several threads on a loaded machine are ~100x slower)."""
-    import torch
-
     before = torch.get_num_threads()
     torch.set_num_threads(1)
     yield
@@ -112,6 +112,10 @@ def test_behaviour_cloning_fits_the_actor_and_the_buffer_is_seeded(demos: Demons
     added = seed_replay_buffer(model, demos)
     assert added == len(demos) - len(demos) % 2 and model.replay_buffer.size() == added // 2
     np.testing.assert_array_equal(model.replay_buffer.actions[0, 0], demos.actions[0])
+    actor = [p.detach().clone() for p in model.actor.parameters()]
+    critic_losses = warm_up_critic(model, steps=100)
+    assert np.mean(critic_losses[-10:]) < critic_losses[0]  # the critic fits the demonstrations' returns
+    assert all(torch.equal(a, b) for a, b in zip(actor, model.actor.parameters()))  # the actor is held fixed
 
 
 def test_demo_replay_buffer_mixes_a_fixed_share_of_demonstrations(demos: Demonstrations, config,

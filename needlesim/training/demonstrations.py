@@ -22,8 +22,8 @@ What the trainer does with them (:func:`apply_demonstrations`, before ``learn``;
 3. **Reward statistics**: with reward normalisation (VecNormalize, rewards only) the running
    return statistics are warmed with the demonstrations' discounted returns, so the first
    updates see rewards on the scale the run will settle on rather than the raw 1e4 target reward.
-4. **Critic warm-up** (``critic_steps``, SAC and DDPG): that many gradient steps of the
-   algorithm's own update on the seeded buffer before the first environment step.
+4. **Critic warm-up** (``critic_steps``, SAC and DDPG): that many TD updates of the critic on the
+   seeded buffer, the cloned actor held fixed, before the first environment step.
 
 Then the algorithm fine-tunes with the paper's reward as usual. Nothing here touches the test
 split: the scenes are the training run's ``train_scenes``.
@@ -63,6 +63,7 @@ __all__ = [
     "plan_actions",
     "reobserve",
     "seed_replay_buffer",
+    "warm_up_critic",
     "warm_reward_statistics",
 ]
 
@@ -80,8 +81,8 @@ class DemoConfig:
         bc_batch_size: mini-batch of the cloning steps.
         bc_learning_rate: Adam learning rate of the cloning steps.
         seed_buffer: add the transitions to the replay buffer (SAC, DDPG).
-        critic_steps: gradient steps of the algorithm's own update on the seeded buffer before
-            the first environment step (SAC, DDPG; 0: none).
+        critic_steps: TD updates of the critic on the seeded buffer, actor fixed, before the
+            first environment step (SAC, DDPG; 0: none; :func:`warm_up_critic`).
         demo_fraction: 0: the transitions are added to the replay buffer like any other (their
             share of a batch falls as the buffer fills); in (0, 1): they are kept apart in a
             :class:`DemoReplayBuffer` and make up this fraction of every sampled batch (RLPD's
@@ -401,6 +402,41 @@ def behaviour_clone(model: "BaseAlgorithm", demos: Demonstrations, steps: int, b
     return losses
 
 
+def warm_up_critic(model: "BaseAlgorithm", steps: int) -> list[float]:
+    """``steps`` TD updates of the critic(s) of an SAC or DDPG ``model`` on batches of its replay
+    buffer (the demonstrations, before any env step), the actor held fixed: policy evaluation of the
+    cloned actor, so that the first actor updates follow a critic that has seen the target reward.
+    The TD target is the algorithm's own (SAC: the twin-critic minimum with the entropy term at the
+    current temperature; DDPG: the target actor's action), and the target networks track the
+    critics by Polyak averaging with the model's ``tau``. Returns the critic loss per step."""
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.utils import polyak_update
+
+    losses = []
+    model.policy.set_training_mode(True)
+    for _ in range(steps):
+        data = model.replay_buffer.sample(model.batch_size, env=model._vec_normalize_env)
+        with torch.no_grad():
+            if isinstance(model, SAC):
+                next_actions, next_log_prob = model.actor.action_log_prob(data.next_observations)
+                coef = torch.exp(model.log_ent_coef) if model.ent_coef_optimizer is not None else model.ent_coef_tensor
+            else:
+                next_actions, next_log_prob, coef = model.actor_target(data.next_observations), None, None
+            next_q = torch.cat(model.critic_target(data.next_observations, next_actions), dim=1)
+            next_q, _ = torch.min(next_q, dim=1, keepdim=True)
+            if next_log_prob is not None:
+                next_q = next_q - coef * next_log_prob.reshape(-1, 1)
+            target = data.rewards + (1.0 - data.dones) * model.gamma * next_q
+        loss = 0.5 * sum(torch.nn.functional.mse_loss(q, target) for q in model.critic(data.observations, data.actions))
+        model.critic.optimizer.zero_grad()
+        loss.backward()
+        model.critic.optimizer.step()
+        polyak_update(model.critic.parameters(), model.critic_target.parameters(), model.tau)
+        losses.append(float(loss.detach()))
+    model.policy.set_training_mode(False)
+    return losses
+
+
 def apply_demonstrations(model: "BaseAlgorithm", env: Any, demos: Demonstrations, config: DemoConfig,
                          seed: int = 0) -> dict[str, Any]:
     """Steps 1-4 of the module docstring on a freshly built ``model`` whose (possibly
@@ -421,8 +457,8 @@ def apply_demonstrations(model: "BaseAlgorithm", env: Any, demos: Demonstrations
     if algo in OFF_POLICY and config.seed_buffer:
         record["buffer_seeded"] = seed_replay_buffer(model, demos)
         if config.critic_steps:
-            model._setup_learn(total_timesteps=1, callback=None, reset_num_timesteps=True, progress_bar=False)
-            model.train(gradient_steps=config.critic_steps, batch_size=model.batch_size)
+            losses = warm_up_critic(model, config.critic_steps)
             record["critic_steps"] = config.critic_steps
+            record["critic_loss_first_last"] = [round(losses[0], 4), round(float(np.mean(losses[-50:])), 4)]
     record["apply_seconds"] = round(time.perf_counter() - t0, 2)
     return record
