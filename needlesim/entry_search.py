@@ -21,7 +21,9 @@ Cone: the axis is the paper's insertion direction (inferior, scene -z: the inwar
 the top of the head the paper's region is drawn on). ``cone_deg = 0`` (default) inserts
 every candidate along it, as the paper; for ``cone_deg > 0`` each entry position is tried
 along the axis and along the direction toward the target, tilted at most ``cone_deg``.
-Policies start every episode in the insertion frame, so they accept only ``cone_deg = 0``.
+Policies plan from a tilted entry too: the episode starts in the candidate's orientation and
+observes in its start frame (:class:`needlesim.env.observations.StartFrame`: a tilted start
+looks to the policy like an untilted one with the target rotated about the entry).
 The straight rigid needle re-aims at the target whatever the cone (it is the rigid
 reference, not a steered needle), from entries whose line to the target points into the
 head (less than 90 degrees from inferior); its plan records the angle it used.
@@ -200,7 +202,8 @@ class NeedleModel:
         step_length, max_insertion, target_radius, needle_radius: mm.
         reaims: the planner chooses its own start direction (the straight needle), so the
             oracle judges the pose aimed at the target centre, with kappa 0.
-        fixed_orientation: the planner only starts in the insertion frame (policies).
+        fixed_orientation: the planner only starts in the insertion frame (a planner that says
+            so with a true ``fixed_orientation`` attribute; no built-in planner does).
     """
 
     kappa: float = DEFAULT_KAPPA
@@ -232,7 +235,7 @@ def planner_model(planner: Any) -> NeedleModel:
         values["kappa"] = float(kappa)
     if reaims:
         values["kappa"] = 0.0
-    return NeedleModel(reaims=reaims, fixed_orientation=env_config is not None, **values)
+    return NeedleModel(reaims=reaims, fixed_orientation=bool(getattr(planner, "fixed_orientation", False)), **values)
 
 
 # ---------------------------------------------------------------------- regions and poses
@@ -467,14 +470,16 @@ def check_target(scene: "Scene", target: Any) -> np.ndarray:
 
 
 def oracle_verdicts(scene: "Scene", poses: Sequence[Pose], target: np.ndarray, model: NeedleModel,
-                    cell_voxels: int = 2) -> list[Solvability]:
+                    cell_voxels: int = 2, midline: float | None = None) -> list[Solvability]:
     """The solvability oracle on each pose for ``model`` (memoised on the scene, so the
     planner's own check of the same problem is free).
 
     A re-aiming planner (the straight needle) is judged from the pose aimed at the target
     centre, with the closed-form tests only (its exact line checks are cheaper than a grid
     search), and an entry whose line to the target points out of the head -- 90 degrees or
-    more from inferior -- counts as unreachable.
+    more from inferior -- counts as unreachable, as does (given the region's ``midline``, x mm)
+    an entry on the other side of the midline from the target: its straight line would cross
+    the falx and the superior sagittal sinus to reach the other hemisphere.
     """
 
     verdicts = []
@@ -483,6 +488,10 @@ def oracle_verdicts(scene: "Scene", poses: Sequence[Pose], target: np.ndarray, m
         if model.reaims:
             offset = target - pose.position
             grid = False
+            if midline is not None and (pose.position[0] - midline) * (target[0] - midline) < 0:
+                verdicts.append(Solvability("unreachable", f"the straight line from this entry crosses the midline "
+                                            f"(x = {midline:.1f} mm) to a target in the other hemisphere", "start"))
+                continue
             if np.linalg.norm(offset) > 1e-9:
                 direction = offset / np.linalg.norm(offset)
                 angle = math.degrees(math.acos(float(np.clip(direction @ INFERIOR, -1.0, 1.0))))
@@ -524,7 +533,7 @@ def screen_candidates(scene: "Scene", planner: Any, target: Any = None,
     poses = candidate_poses(scene, region, centre, float(config.cone_deg), int(config.candidates))
     began = time.perf_counter()
     if config.oracle:
-        verdicts = oracle_verdicts(scene, poses, centre, model, config.cell_voxels)
+        verdicts = oracle_verdicts(scene, poses, centre, model, config.cell_voxels, region.midline)
     else:
         verdicts = [Solvability("unknown", "oracle switched off", "grid") for _ in poses]
     return centre, region, poses, verdicts, time.perf_counter() - began

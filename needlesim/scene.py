@@ -24,8 +24,9 @@ import numpy as np
 import trimesh
 
 from needlesim.atomic import atomic_output
+from needlesim.data import resolve_scene_alias
 from needlesim.cropped_volume import CroppedVolume, CroppedVolumes
-from needlesim.scene_checks import check_scene_arrays, read_scene_arrays, validate_affine
+from needlesim.scene_checks import check_scene_arrays, check_target_landmark, read_scene_arrays, validate_affine
 from needlesim.labels import GOAL, LABEL_IDS, OBSTACLES, STRUCTURES, validate_labels
 
 __all__ = ["Scene", "mesh_from_mask", "scene_files", "validate_affine"]
@@ -39,14 +40,14 @@ SCENE_SUFFIX = ".npz"
 
 
 def scene_files(entry: str | os.PathLike[str]) -> list[Path]:
-    """The scene files an argument names: a ``.npz`` file itself, or a folder's ``*.npz``
-    files sorted by name.
+    """The scene files an argument names: a ``.npz`` file itself, a folder's ``*.npz``
+    files sorted by name, or ``"default"``: the shipped default scene.
 
     Raises:
         FileNotFoundError: if ``entry`` does not exist.
         ValueError: if it is a folder without scene files.
     """
-    path = Path(entry).expanduser()
+    path = resolve_scene_alias(entry)
     if path.is_dir():
         found = sorted(path.glob(f"*{SCENE_SUFFIX}"))
         if not found:
@@ -209,6 +210,7 @@ class Scene:
             centroid = affine[:3, :3] @ centroid_voxel + affine[:3, 3]
             checked_landmarks.setdefault("tumor_centroid", centroid)
             checked_landmarks.setdefault("target", checked_landmarks["tumor_centroid"])
+        check_target_landmark(checked_landmarks, labels.shape, affine, "Scene.from_labels")
         json.dumps(dict(metadata or {}))  # fail early on metadata that cannot be saved
         return cls(labels, affine, checked_landmarks, checked_masks, metadata or {}, meshes)
 
@@ -350,6 +352,21 @@ class Scene:
                 found[index] = name
         return found
 
+    def target_obstacle(self, target: Any, what: str = "target") -> str | None:
+        """The obstacle a target centre (3,) mm lies inside (:meth:`obstacle_at`), or None.
+
+        Raises:
+            ValueError: naming ``what``, for a target that is not a finite (3,) point or lies
+                outside the volume (no plan can reach it).
+        """
+        point = np.asarray(target, dtype=np.float64).reshape(-1)
+        if point.shape != (3,) or not np.all(np.isfinite(point)):
+            raise ValueError(f"{what} must be a finite (3,) point in mm, got {np.asarray(target).tolist()}")
+        if not bool(self.inside_volume(point)[0]):
+            raise ValueError(f"{what} {np.round(point, 3).tolist()} mm lies outside the scene volume "
+                             f"{np.round(self.bounds, 1).tolist()} mm")
+        return self.obstacle_at(point)[0]
+
     def in_obstacle(self, points: np.ndarray) -> np.ndarray:
         """(N,) bool: whether each point (N, 3) lies inside an obstacle (ventricle or vessel)
         by the mesh-consistent occupancy test (trilinear occupancy > 0.5, :meth:`obstacle_at`).
@@ -428,7 +445,8 @@ class Scene:
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> "Scene":
-        """Read a scene written by :meth:`save` (never unpickles anything).
+        """Read a scene written by :meth:`save` (never unpickles anything); ``"default"`` is
+        the shipped default scene (:func:`needlesim.data.resolve_scene_alias`).
 
         Every array is validated first (:mod:`needlesim.scene_checks`): the size each array
         claims, shapes, dtypes, label ids, affine, finite landmarks and vertices, mask bit
@@ -441,7 +459,7 @@ class Scene:
                 file and the array).
             TypeError: if its labels are not integers.
         """
-        path = Path(path)
+        path = resolve_scene_alias(path)
         if not path.is_file():
             raise FileNotFoundError(f"scene file {path} does not exist")
         content = read_scene_arrays(path)

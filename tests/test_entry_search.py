@@ -166,7 +166,7 @@ def test_search_ranks_by_the_objective_and_the_order_is_configurable(column_scen
     assert "minimise the path length" in result.to_dict()["objective"]["description"]
 
 
-def test_the_cone_tilts_candidates_toward_the_target_and_policies_refuse_it(open_scene):
+def test_the_cone_tilts_candidates_toward_the_target_and_fixed_orientation_planners_refuse_it(open_scene):
     region = resolve_region(open_scene, (34.0, 44.0, 20.0, 28.0))
     poses = candidate_poses(open_scene, region, TARGET, 20.0, 8)
     assert len(poses) == 8
@@ -178,6 +178,7 @@ def test_the_cone_tilts_candidates_toward_the_target_and_policies_refuse_it(open
     class FakePolicy:
         name = "sac"
         env_config = object()
+        fixed_orientation = True
 
     with pytest.raises(ValueError, match="insertion frame"):
         search_entries(open_scene, FakePolicy(), config=EntrySearchConfig(cone_deg=10.0, region=(34, 44, 20, 28)))
@@ -281,9 +282,10 @@ def test_plan_entry_auto_round_trip_and_entry_map(tmp_path, column_scene, capsys
     assert plan.reached_target and np.allclose(plan.positions[0], search["chosen"]["entry_mm"], atol=1e-3)
     assert (tmp_path / "plan.mrk.json").exists()
 
-    assert main(["plan", "--scene", str(scene_path), "--planner", "straight", "--entry", "auto",
-                 "--candidates", "0"]) == 2
-    assert "K must be an integer >= 1" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_:  # a usage error of the parser: the bound is in --help
+        main(["plan", "--scene", str(scene_path), "--planner", "straight", "--entry", "auto", "--candidates", "0"])
+    assert exit_.value.code == 2
+    assert "--candidates: 0 is out of range" in capsys.readouterr().err
     assert main(["plan", "--scene", str(scene_path), "--planner", "straight", "--entry-cone", "5"]) == 2
     assert "only with --entry auto" in capsys.readouterr().err
 
@@ -342,3 +344,14 @@ def test_screening_once_makes_the_searchs_oracle_a_lookup(open_scene, monkeypatc
     monkeypatch.setattr(reachability, "solvability", judged_again)
     result = search_entries(open_scene, planner, config=config)
     assert [c.solvability for c in sorted(result.candidates, key=lambda c: c.index)] == screened
+
+
+def test_the_straight_needle_keeps_to_the_targets_side_of_the_midline():
+    """A re-aimed straight line from the other rectangle would cross the falx: never solved."""
+    scene = Scene.load("default")  # the shipped scene: a tumor left of the midline
+    result = search_entries(scene, make_planner("straight"), config=EntrySearchConfig(candidates=16))
+    midline = resolve_region(scene, "paper").midline
+    side = np.sign(result.target[0] - midline)
+    across = [c for c in result.candidates if np.sign(c.pose.position[0] - midline) != side]
+    assert across and result.solved > 0
+    assert all(not c.solved and "crosses the midline" in c.solvability.reason for c in across)

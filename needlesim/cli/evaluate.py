@@ -10,6 +10,13 @@ tables, statistics, plots and report from an existing ``plans.csv``. The solvabi
 oracle's verdict on every problem is written to ``oracle.csv``; the report gives success
 against the problems it leaves open.
 
+``--protocol open`` keeps the fixed-start protocol but draws, per scene, the first starts of
+the paper's start region that the oracle does not prove unsolvable
+(:mod:`needlesim.evaluation.open_protocol`; ``screening.csv`` says how many each scene has);
+``--quick`` uses it, so its few problems can be solved::
+
+    needlesim evaluate --protocol open --scenes test --out results/open
+
 ``--protocol entry`` runs the entry-search protocol instead
 (:mod:`needlesim.evaluation.entry_protocol`): per scene, every planner searches the entry
 region (``--entry-region``, ``--entry-cone``, ``--candidates``) and returns its best plan::
@@ -31,6 +38,10 @@ from pathlib import Path
 from typing import Any
 from dataclasses import asdict
 from needlesim import __version__
+from needlesim.cli.evaluate_noisy import add_noisy_arguments, run_noisy
+from needlesim.commandline import bounded_int, choice_of
+from needlesim.limits import MAX_CANDIDATES, MAX_STARTS_PER_SCENE, check_memory
+from needlesim.planners.base import PLANNER_NAMES
 import numpy
 
 log = logging.getLogger(__name__)
@@ -38,6 +49,16 @@ log = logging.getLogger(__name__)
 DEFAULT_PLANNERS = ("rrt", "ddpg", "sac", "ppo", "straight")
 DEFAULT_SEED = 2023
 QUICK = {"scenes": "test:2", "starts_per_scene": 2, "rrt_time_limit": 2.0}
+BYTES_PER_PLAN = 16_384
+"""Generous memory estimate per planned problem (its task, row and problem objects), checked
+against the available memory before the starts are drawn."""
+PROTOCOLS = ("paper", "open", "entry", "noisy")
+
+
+def protocol_of(args: argparse.Namespace) -> str:
+    """The protocol a run uses: ``--protocol``, else ``open`` with ``--quick``, else ``paper``."""
+    chosen = getattr(args, "protocol", None)
+    return chosen or ("open" if getattr(args, "quick", False) else "paper")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -48,13 +69,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "validate and measure each plan, and write plans.csv, starts.csv, tables, statistics, box plots "
         "and report.md into --out. Resumable: re-run the same command to continue.")
     parser.add_argument("--planners", nargs="+", default=None, metavar="NAME",
+                        type=choice_of(PLANNER_NAMES, "planner"),
                         help=f"planner names (default: {' '.join(DEFAULT_PLANNERS)}, skipping policies "
                              "without a model file)")
     parser.add_argument("--scenes", nargs="+", default=None, metavar="SCENES",
-                        help="'test' (default: the cohort's 68 test scenes), 'train', 'test:N' (its first N), "
+                        help="'test' (default: the cohort's 68 test scenes), 'train', 'test:N' (its first N), default (the shipped scene), "
                              "or scene files / folders of .npz scenes")
-    parser.add_argument("--starts-per-scene", type=int, default=None, metavar="N",
-                        help="start points per scene, the same for every planner (default 10, paper)")
+    parser.add_argument("--starts-per-scene", type=bounded_int(1, MAX_STARTS_PER_SCENE), default=None, metavar="N",
+                        help=f"start points per scene, the same for every planner, 1-{MAX_STARTS_PER_SCENE:,} "
+                             "(default 10, paper)")
     parser.add_argument("--rrt-time-limit", type=float, default=None, metavar="S",
                         help="time limit per plan of the OMPL planners, s (default: OMPLConfig's)")
     parser.add_argument("--planner-option", action="append", default=[], metavar="NAME.KEY=VALUE",
@@ -71,19 +94,26 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="plans that enter the metric tables and tests (default: successful ones; "
                              "common: only problems every planner solved)")
     parser.add_argument("--quick", action="store_true",
-                        help="smoke test: 2 test scenes x 2 starts, RRT limit 2 s (explicit flags win)")
+                        help="smoke test: 2 test scenes x 2 open starts (--protocol open), RRT limit 2 s "
+                             "(explicit flags win)")
     parser.add_argument("--out", required=True, help="results folder")
     parser.add_argument("--no-save-plans", action="store_true", help="do not write each plan as JSON")
     parser.add_argument("--report-only", action="store_true", help="only rebuild the outputs from plans.csv")
-    parser.add_argument("--protocol", default="paper", choices=("paper", "entry"),
-                        help="paper: fixed starts (section IV, default); entry: every planner searches the entry "
-                             "region of each scene and returns its best plan")
+    parser.add_argument("--protocol", default=None, choices=PROTOCOLS,
+                        help="paper: fixed starts (section IV, default); open: fixed starts the solvability oracle "
+                             "does not prove unsolvable (default with --quick); entry: every planner searches the "
+                             "entry region of each scene and returns its best plan; noisy: the open problems executed "
+                             "--executions times per mode (open-loop, replan, closed-loop) under execution noise")
+    parser.add_argument("--open-candidates", type=bounded_int(1, MAX_CANDIDATES), default=None, metavar="N",
+                        help=f"--protocol open: candidate starts looked at per scene before it counts as short, "
+                             f"1-{MAX_CANDIDATES:,} (default 2000)")
     parser.add_argument("--entry-region", default="paper", metavar="paper|tumor-side|x0,x1,y0,y1",
                         help="--protocol entry: the entry region (default: the paper's)")
     parser.add_argument("--entry-cone", type=float, default=0.0, metavar="DEG",
                         help="--protocol entry: cone of insertion directions around inferior, degrees (default 0)")
-    parser.add_argument("--candidates", type=int, default=64, metavar="K",
-                        help="--protocol entry: candidate entries per scene (default 64)")
+    parser.add_argument("--candidates", type=bounded_int(1, MAX_CANDIDATES), default=64, metavar="K",
+                        help=f"--protocol entry: candidate entries per scene, 1-{MAX_CANDIDATES:,} (default 64)")
+    add_noisy_arguments(parser)
     parser.set_defaults(func=run_evaluate)
 
 
@@ -105,11 +135,11 @@ def parse_option(text: str) -> tuple[str, str, Any]:
 
 def planner_specs(names: list[str], *, rrt_time_limit: float | None, seed: int, options: list[str]) -> list:
     """One :class:`PlannerSpec` per name with its options (OMPL planners get the time limit and
-    seed, fastrrt/aorrt the seed)."""
+    seed, fastrrt/aorrt/rcs the seed)."""
     # lazy: keeps `needlesim --help` fast (loads FCL, trimesh, scipy, pandas)
     from needlesim.evaluation.runner import PlannerSpec
     from needlesim.planners import OMPL_ALGORITHMS, PLANNER_NAMES
-    from needlesim.planners.base import SAMPLING_ALGORITHMS
+    from needlesim.planners.base import SEARCH_ALGORITHMS
 
     if len(set(names)) != len(names):
         raise ValueError(f"--planners lists a name twice: {' '.join(names)}")
@@ -129,8 +159,8 @@ def planner_specs(names: list[str], *, rrt_time_limit: float | None, seed: int, 
             kwargs.setdefault("seed", seed)
             if rrt_time_limit is not None:
                 kwargs.setdefault("time_limit", float(rrt_time_limit))
-        elif name in SAMPLING_ALGORITHMS:
-            kwargs.setdefault("seed", seed)  # fastrrt/aorrt keep their own time limit (1 s)
+        elif name in SEARCH_ALGORITHMS:
+            kwargs.setdefault("seed", seed)  # fastrrt/aorrt/rcs keep their own time limit (1 s)
         specs.append(PlannerSpec(name, tuple(sorted(kwargs.items()))))
     return specs
 
@@ -173,9 +203,14 @@ def command_line(args: argparse.Namespace) -> str:
         words += ["--side", args.side]
     if args.population != "success":
         words += ["--population", args.population]
-    if getattr(args, "protocol", "paper") != "paper":
-        words += ["--protocol", args.protocol, "--entry-region", str(args.entry_region),
+    protocol = protocol_of(args)
+    if protocol == "entry":
+        words += ["--protocol", protocol, "--entry-region", str(args.entry_region),
                   "--entry-cone", f"{args.entry_cone:g}", "--candidates", str(args.candidates)]
+    elif protocol == "open" and getattr(args, "protocol", None):
+        words += ["--protocol", protocol]
+    if getattr(args, "open_candidates", None) is not None:
+        words += ["--open-candidates", str(args.open_candidates)]
     for flag in ("quick", "no_save_plans", "no_progress", "report_only"):
         if getattr(args, flag):
             words.append(f"--{flag.replace('_', '-')}")
@@ -265,23 +300,36 @@ def _provenance_lines(out: Path) -> tuple[str, ...]:
 
 def run_evaluate(args: argparse.Namespace) -> int:
     """Handler of ``needlesim evaluate``; returns the exit code."""
-
-    # lazy: keeps `needlesim --help` fast (loads FCL, trimesh, scipy, pandas)
-    from needlesim.evaluation.oracle import load_or_compute_verdicts, read_verdicts
-    from needlesim.evaluation.problems import load_or_draw_starts, problems_from_starts
-    from needlesim.evaluation.report import ReportConfig, write_outputs
-    from needlesim.evaluation.runner import ResultStore, RunConfig, default_workers, make_tasks, run_tasks
-
     # lazy: keeps `needlesim --help` fast
-    from needlesim.atomic import check_output_dir
+    from needlesim.atomic import check_output_dir, exclusive_folder
 
     out = check_output_dir(args.out, "--out")
     if args.workers is not None and args.workers < 0:
         raise ValueError(f"--workers must be >= 0, got {args.workers}")
-    entry_protocol = getattr(args, "protocol", "paper") == "entry"
-    results_file = "entry.csv" if entry_protocol else "plans.csv"
+    if args.open_candidates is not None and protocol_of(args) != "open":
+        raise ValueError("--open-candidates applies only to --protocol open")
+    results_file = "entry.csv" if protocol_of(args) == "entry" else "plans.csv"
     if args.report_only and not (out / results_file).is_file():
         raise ValueError(f"--report-only: {out} holds no {results_file} to report on")
+    with exclusive_folder(out, "--out"):  # a second evaluation into the same folder is refused
+        return _evaluate_into(args, out)
+
+
+def _evaluate_into(args: argparse.Namespace, out: Path) -> int:
+    """:func:`run_evaluate` once it holds the output folder."""
+    # lazy: keeps `needlesim --help` fast (loads FCL, trimesh, scipy, pandas)
+    from needlesim.evaluation.oracle import load_or_compute_verdicts, read_verdicts
+    from needlesim.evaluation.problems import load_or_draw_starts, problems_from_starts
+    from needlesim.evaluation.open_protocol import read_screening, shortfall_lines
+    from needlesim.evaluation.report import ReportConfig, write_outputs
+    from needlesim.evaluation.runner import ResultStore, RunConfig, default_workers, make_tasks, run_tasks
+
+    protocol = protocol_of(args)
+    if protocol == "noisy":  # issue 25: needlesim.cli.evaluate_noisy
+        if args.report_only and not (out / "noisy.csv").is_file():
+            raise ValueError(f"--report-only: {out} holds no noisy.csv to report on")
+        return run_noisy(args, out, provenance(args, command_line(args)), _append_run)
+    entry_protocol = protocol == "entry"
     info = provenance(args, command_line(args))
     names = list(args.planners or DEFAULT_PLANNERS)
     if entry_protocol:
@@ -297,9 +345,19 @@ def run_evaluate(args: argparse.Namespace) -> int:
         specs = planner_specs(names, rrt_time_limit=limit, seed=args.seed, options=args.planner_option)
         specs = _buildable(specs, explicit=args.planners is not None)
         paths = scene_paths(scenes)
-        starts = load_or_draw_starts(out / "starts.csv", paths, starts_n, args.seed, side=args.side)
+        check_memory(BYTES_PER_PLAN * len(specs) * len(paths) * starts_n,
+                     f"{len(specs)} planner(s) x {len(paths)} scene(s) x {starts_n:,} start(s)")
+        extra: dict[str, Any] = {}
+        if protocol == "open":
+            screening = _open_screening(args, out, paths, starts_n)
+            starts = screening.starts
+            extra = {"protocol": "open", "open_screening": _screening_record(screening)}
+        else:
+            if (out / "screening.csv").exists():
+                raise ValueError(f"{out} holds a --protocol open run (screening.csv); use another --out folder")
+            starts = load_or_draw_starts(out / "starts.csv", paths, starts_n, args.seed, side=args.side)
         tasks = make_tasks(specs, problems_from_starts(starts))
-        log.info("needlesim evaluate: %d planner(s) x %d scene(s) x %d start(s) = %d plans -> %s",
+        log.info("needlesim evaluate: %d planner(s) x %d scene(s) x up to %d start(s) = %d plans -> %s",
                  len(specs), len(paths), starts_n, len(tasks), out)
         try:
             summary = run_tasks(tasks, out, RunConfig(workers=workers, ray_address=args.ray_address,
@@ -310,16 +368,47 @@ def run_evaluate(args: argparse.Namespace) -> int:
             return 2
         print(summary.describe(), flush=True)
         _append_run(out, {**info, "planners": [asdict(s) for s in specs], "scenes": len(paths),
-                          "starts_per_scene": starts_n, "summary": asdict(summary)})
+                          "starts_per_scene": starts_n, **extra, "summary": asdict(summary)})
         load_or_compute_verdicts(out / "oracle.csv", problems_from_starts(starts), progress=not args.no_progress)
     plans = ResultStore(out / "plans.csv").load()
     oracle = read_verdicts(out / "oracle.csv") if (out / "oracle.csv").exists() else None
+    notes = tuple(shortfall_lines(read_screening(out / "screening.csv"))) if (out / "screening.csv").exists() else ()
     written = write_outputs(plans, out, ReportConfig(population=args.population, provenance=_provenance_lines(out),
-                                                     oracle=oracle))
+                                                     oracle=oracle, problem_notes=notes))
     errors = int((plans["status"] == "error").sum())
     print(f"wrote {len(written)} files; report: {written['report_md']}"
           + (f"; {errors} plan(s) ended in an error (re-run to retry)" if errors else ""))
     return 0
+
+
+def _open_screening(args: argparse.Namespace, out: Path, paths: list[str], per_scene: int) -> Any:
+    """``--protocol open``: the screened starts (:func:`~needlesim.evaluation.open_protocol.load_or_screen`);
+    warns about every scene short of open starts and refuses a run with none at all."""
+    # lazy: keeps `needlesim --help` fast (loads FCL, trimesh, scipy, pandas)
+    from needlesim.evaluation.open_protocol import DEFAULT_MAX_CANDIDATES, load_or_screen
+
+    candidates = DEFAULT_MAX_CANDIDATES if args.open_candidates is None else args.open_candidates
+    if candidates < per_scene:
+        raise ValueError(f"--open-candidates must be >= the starts per scene ({per_scene}), got {candidates}")
+    screening = load_or_screen(out, paths, per_scene, args.seed, side=args.side, max_candidates=candidates,
+                               progress=not args.no_progress)
+    for row in screening.short.itertuples():
+        log.warning("needlesim evaluate --protocol open: scene %s has %d of %d open starts%s", row.scene_id,
+                    int(row.kept), per_scene, f" ({row.note})" if row.note else "")
+    if not len(screening.starts):
+        raise ValueError(f"--protocol open: none of the {len(paths)} scene(s) has a start in its start region (side "
+                         f"{args.side}) that the solvability oracle leaves open, among {candidates} candidates each; "
+                         f"see {out / 'screening.csv'}")
+    return screening
+
+
+def _screening_record(screening: Any) -> dict[str, Any]:
+    """What ``run.json`` records of the open protocol's screening."""
+    short = screening.short
+    return {"problems": int(len(screening.starts)), "scenes": int(len(screening.screening)),
+            "candidates": int(screening.screening["candidates"].sum()),
+            "short_scenes": [{"scene_id": r.scene_id, "kept": int(r.kept), "shortfall": int(r.shortfall),
+                              "note": r.note} for r in short.itertuples()]}
 
 
 def _run_entry(args: argparse.Namespace, out: Path, info: dict[str, Any], names: list[str]) -> int:

@@ -17,7 +17,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "vessel and tumor, one STL surface per structure in LPS (with Slicer's SPACE=LPS header), and "
         "with --plan the path and target as Slicer markups (.mrk.json). See docs/planners.md.",
     )
-    parser.add_argument("--scene", required=True, type=Path, help="prepared scene (.npz)")
+    parser.add_argument("--scene", required=True, type=Path, help="prepared scene (.npz), or default (the shipped scene)")
     parser.add_argument("--out", required=True, type=Path, help="output folder (created)")
     parser.add_argument("--plan", type=Path, default=None, help="plan JSON written by `needlesim plan --out`")
     parser.add_argument("--name", default=None, help="file name stem (default: the scene file's stem)")
@@ -26,14 +26,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _export(args: argparse.Namespace) -> int:
     # lazy: keeps `needlesim --help` fast (loads FCL, trimesh, scipy)
-    from needlesim.plan import Plan
+    from needlesim.cli.plans import load_plans
     from needlesim.scene import Scene
     from needlesim.slicer import export_scene
 
     if args.out.exists() and not args.out.is_dir():
         raise ValueError(f"--out {args.out} exists and is not a folder")
     scene = Scene.load(args.scene)
-    plan = Plan.load_json(args.plan) if args.plan is not None else None
+    plan = load_plans(scene, [str(args.plan)], "--plan")[0] if args.plan is not None else None
     written = export_scene(scene, args.out, plan, name=args.name or args.scene.name.removesuffix(".npz"))
     for kind, path in written.items():
         print(f"{kind:<12} {path}")
