@@ -61,10 +61,11 @@ def demos(config, scene_file: Path) -> Demonstrations:
 
 def test_plan_actions_wrap_rolls_into_the_action_box() -> None:
     # a flip of the bending plane (roll +-pi) is always +1, never -1
-    plan = types.SimpleNamespace(rolls=np.array([0.5 * math.pi, 1.5 * math.pi, -math.pi]),
-                                 actions=np.array([0.25 * math.pi, -2.5 * math.pi, 0.0]))
-    np.testing.assert_allclose(plan_actions(plan, math.pi, "increment")[:, 0], [0.5, -0.5, 1.0], atol=1e-7)
-    np.testing.assert_allclose(plan_actions(plan, math.pi, "absolute")[:, 0], [0.25, -0.5, 0.0], atol=1e-7)
+    plan = types.SimpleNamespace(rolls=np.array([0.5 * math.pi, 1.5 * math.pi, -math.pi, math.pi,
+                                                 np.nextafter(math.pi, 4.0)]),
+                                 actions=np.array([0.25 * math.pi, -2.5 * math.pi, 0.0, 3 * math.pi, 0.0]))
+    np.testing.assert_allclose(plan_actions(plan, math.pi, "increment")[:, 0], [0.5, -0.5, 1.0, 1.0, 1.0], atol=1e-7)
+    np.testing.assert_allclose(plan_actions(plan, math.pi, "absolute")[:, 0], [0.25, -0.5, 0.0, 1.0, 0.0], atol=1e-7)
 
 
 def test_demonstrations_are_env_transitions_that_reach_the_target(demos: Demonstrations, config,
@@ -133,6 +134,15 @@ def test_demo_replay_buffer_mixes_a_fixed_share_of_demonstrations(demos: Demonst
     buffer.add(marker, marker, demos.actions[:2], demos.rewards[:2], np.zeros(2, dtype=np.float32), [{}, {}])
     batch = buffer.sample(64).observations.numpy()
     assert int((batch == 9.0).all(axis=1).sum()) == 48
+
+
+def test_shipped_configs_by_name() -> None:
+    demos = load_config("sac", "demos")
+    assert demos.demonstrations["planner"] == "fastrrt" and demos.vector_env and demos.start_pool == 64
+    assert load_config("sac", "paper").demonstrations == {} == load_config("sac").demonstrations
+    assert load_config("ppo", "vector").vector_env
+    with pytest.raises(ConfigError, match="names: paper, demos"):
+        load_config("sac", "nosuch")
 
 
 def test_config_refuses_bad_demonstration_keys() -> None:

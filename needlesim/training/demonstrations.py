@@ -31,25 +31,31 @@ split: the scenes are the training run's ``train_scenes``.
 
 from __future__ import annotations
 
+import io
+import json
 import logging
 import math
 import time
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import torch
+from stable_baselines3 import DDPG, PPO, SAC
+from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
+from stable_baselines3.common.utils import polyak_update
+from stable_baselines3.common.vec_env import VecNormalize
+
+from tqdm.auto import tqdm
 
 from needlesim.atomic import atomic_write_bytes
 from needlesim.env import NeedleSteeringEnv
 from needlesim.planners.sampling import SAMPLING_ALGORITHMS, SamplingConfig, SamplingPlanner
 
-if TYPE_CHECKING:  # pragma: no cover
-    from stable_baselines3.common.base_class import BaseAlgorithm
-    from stable_baselines3.common.vec_env import VecNormalize
 
 log = logging.getLogger(__name__)
 
@@ -161,9 +167,6 @@ class Demonstrations:
 
     def save(self, path: Path) -> Path:
         """Write an ``.npz`` atomically (the ``info`` counts as a JSON string)."""
-        import io
-        import json
-
         buffer = io.BytesIO()
         np.savez_compressed(buffer, info=np.array(json.dumps(dict(self.info))),
                             **{name: getattr(self, name) for name in _ARRAYS})
@@ -173,8 +176,6 @@ class Demonstrations:
     @classmethod
     def load(cls, path: Path) -> "Demonstrations":
         """Read a file written by :meth:`save`."""
-        import json
-
         with np.load(Path(path), allow_pickle=False) as data:
             arrays = {name: data[name] for name in _ARRAYS}
             info = json.loads(str(data["info"]))
@@ -193,6 +194,7 @@ def plan_actions(plan: Any, max_angle: float, action_mode: str) -> np.ndarray:
     teach a cloned actor the average of the two, 0, the opposite of a flip."""
     angles = np.asarray(plan.rolls if action_mode == "increment" else plan.actions, dtype=np.float64)
     wrapped = math.pi - np.remainder(math.pi - angles, 2.0 * math.pi)
+    wrapped[wrapped <= -math.pi + 1e-9] = math.pi  # a roll just above pi rounds to -pi above
     return np.clip(wrapped / max_angle, -1.0, 1.0).astype(np.float32)[:, None]
 
 
@@ -249,8 +251,6 @@ def generate_demonstrations(env: NeedleSteeringEnv, config: DemoConfig, progress
     if env.config.curvature_model != "constant":
         raise ValueError("demonstrations: only the paper's constant-curvature needle is supported, "
                          f"not curvature_model {env.config.curvature_model!r}")
-    from tqdm.auto import tqdm
-
     cfg = env.config
     planner = SamplingPlanner(config.planner, SamplingConfig(
         time_limit=config.time_limit, seed=config.seed, step_length=cfg.step_length, kappa=cfg.kappa,
@@ -323,7 +323,7 @@ class DemoReplayBuffer(ReplayBuffer):
         return ReplayBufferSamples(*(None if a is None else torch.cat([a, b]) for a, b in zip(online, demo)))
 
 
-def seed_replay_buffer(model: "BaseAlgorithm", demos: Demonstrations) -> int:
+def seed_replay_buffer(model: BaseAlgorithm, demos: Demonstrations) -> int:
     """Add every demonstration transition to ``model.replay_buffer`` (SB3 stores the raw reward;
     VecNormalize scales it when a batch is sampled), or hand them to a :class:`DemoReplayBuffer`;
     returns the number added."""
@@ -340,7 +340,7 @@ def seed_replay_buffer(model: "BaseAlgorithm", demos: Demonstrations) -> int:
     return count
 
 
-def warm_reward_statistics(vecnormalize: "VecNormalize", demos: Demonstrations) -> None:
+def warm_reward_statistics(vecnormalize: VecNormalize, demos: Demonstrations) -> None:
     """Update VecNormalize's running return statistics with the demonstrations' discounted returns,
     accumulated as VecNormalize does online (``ret = ret * gamma + r``, reset at each episode end)."""
     returns = np.empty(len(demos))
@@ -353,12 +353,11 @@ def warm_reward_statistics(vecnormalize: "VecNormalize", demos: Demonstrations) 
     vecnormalize.ret_rms.update(returns)
 
 
-def behaviour_clone(model: "BaseAlgorithm", demos: Demonstrations, steps: int, batch_size: int,
+def behaviour_clone(model: BaseAlgorithm, demos: Demonstrations, steps: int, batch_size: int,
                     learning_rate: float, seed: int = 0) -> list[float]:
     """Fit ``model``'s actor to the demonstrations for ``steps`` Adam steps; returns the loss per
     step. SAC / PPO: negative log-likelihood of the action (clipped to +-0.999 for SAC's tanh);
     DDPG: mean squared error of the deterministic action, then the target actor is synced."""
-    from stable_baselines3 import DDPG, PPO, SAC
 
     if steps <= 0:
         return []
@@ -402,16 +401,13 @@ def behaviour_clone(model: "BaseAlgorithm", demos: Demonstrations, steps: int, b
     return losses
 
 
-def warm_up_critic(model: "BaseAlgorithm", steps: int) -> list[float]:
+def warm_up_critic(model: BaseAlgorithm, steps: int) -> list[float]:
     """``steps`` TD updates of the critic(s) of an SAC or DDPG ``model`` on batches of its replay
     buffer (the demonstrations, before any env step), the actor held fixed: policy evaluation of the
     cloned actor, so that the first actor updates follow a critic that has seen the target reward.
     The TD target is the algorithm's own (SAC: the twin-critic minimum with the entropy term at the
     current temperature; DDPG: the target actor's action), and the target networks track the
     critics by Polyak averaging with the model's ``tau``. Returns the critic loss per step."""
-    from stable_baselines3 import SAC
-    from stable_baselines3.common.utils import polyak_update
-
     losses = []
     model.policy.set_training_mode(True)
     for _ in range(steps):
@@ -437,15 +433,10 @@ def warm_up_critic(model: "BaseAlgorithm", steps: int) -> list[float]:
     return losses
 
 
-def apply_demonstrations(model: "BaseAlgorithm", env: Any, demos: Demonstrations, config: DemoConfig,
+def apply_demonstrations(model: BaseAlgorithm, env: Any, demos: Demonstrations, config: DemoConfig,
                          seed: int = 0) -> dict[str, Any]:
     """Steps 1-4 of the module docstring on a freshly built ``model`` whose (possibly
     VecNormalize-wrapped) training env is ``env``; returns what was done, for ``summary.json``."""
-    from stable_baselines3.common.vec_env import VecNormalize
-
-    from needlesim.training.config import OFF_POLICY
-
-    algo = type(model).__name__.lower()
     record: dict[str, Any] = {**dict(demos.info), "bc_steps": config.bc_steps}
     t0 = time.perf_counter()
     if isinstance(env, VecNormalize) and env.norm_reward:
@@ -454,7 +445,7 @@ def apply_demonstrations(model: "BaseAlgorithm", env: Any, demos: Demonstrations
     losses = behaviour_clone(model, demos, config.bc_steps, config.bc_batch_size, config.bc_learning_rate, seed)
     if losses:
         record["bc_loss_first_last"] = [round(losses[0], 4), round(float(np.mean(losses[-50:])), 4)]
-    if algo in OFF_POLICY and config.seed_buffer:
+    if isinstance(model, OffPolicyAlgorithm) and config.seed_buffer:
         record["buffer_seeded"] = seed_replay_buffer(model, demos)
         if config.critic_steps:
             losses = warm_up_critic(model, config.critic_steps)

@@ -1,19 +1,24 @@
-# SAC that learns from the sampling planner's demonstrations (issue 23): the default of
-# `python -m training.sac`. The paper's hyperparameters (networks, learning rate, buffer, batch,
-# gamma, tau) are those of sac.yaml; what is added, and why (docs/training.md, "Learning from the
-# planners"):
+# SAC that learns from the sampling planner's demonstrations (issue 23):
 #
-# - demonstrations: fastrrt solves the training problems of the start pool (1,280 on the 20 train
-#   scenes) in seconds; each solution is replayed through the env, so its transitions carry the
-#   paper's reward, and they are cloned into the actor, seeded into the replay buffer and used for
-#   a critic warm-up before the first env step (needlesim/training/demonstrations.py).
+#   python -m training.sac --config demos
+#
+# The paper's hyperparameters (networks, learning rate, buffer, batch, gamma, tau) are sac.yaml's;
+# what is added (needlesim/training/demonstrations.py; measured in docs/training.md, "Learning from
+# the planners' demonstrations"):
+#
+# - demonstrations: fastrrt plans the start pool's 1,280 training problems (20 train scenes x 64);
+#   each solution is replayed through the env, so its transitions carry the paper's reward; they
+#   are cloned into the actor (bc_steps), added to the replay buffer and used for a critic warm-up
+#   with the actor held fixed (critic_steps) before the first env step.
 # - vector_env + start_pool 64: the demonstrations start at the pool's starts, where the training
 #   episodes start (no second draw through the solvability oracle).
 # - ent_coef auto_0.1: the entropy temperature starts at 0.1 instead of SB3's 1.0, which would first
 #   push the cloned actor back towards uniform rolls.
 #
-# sac.yaml is the run without demonstrations (`python -m training.sac --config paper`); it stays
-# RL-Zoo compatible, this file is not (vector_env, start_pool, demonstrations are needlesim keys).
+# NOT the default of python -m training.sac: in the runs made this session (load average 20-34 on
+# the 2 cores) the cloned actor reached 31-32 % held-out and SAC's fine-tuning did not improve it
+# within the steps that could be run; sac.yaml (--config paper) stays the default. This file is not
+# RL-Zoo compatible (vector_env, start_pool, demonstrations are needlesim keys).
 needlesim/NeedleSteering-v0:
   # --- paper hyperparameters (asserted by tests/test_training_config.py) ---
   policy: MlpPolicy
