@@ -38,6 +38,7 @@ EXTRA_OF_MODULE: dict[str, str] = {
     "rl_zoo3": "zoo",
     "requests": "zoo",
     "ray": "ray",
+    "optuna": "ray",
     "numba": "fast",
     "nilearn": "templates",
 }
