@@ -309,7 +309,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
         raise ValueError(f"--workers must be >= 0, got {args.workers}")
     if args.open_candidates is not None and protocol_of(args) != "open":
         raise ValueError("--open-candidates applies only to --protocol open")
-    results_file = "entry.csv" if protocol_of(args) == "entry" else "plans.csv"
+    results_file = {"entry": "entry.csv", "noisy": "noisy.csv"}.get(protocol_of(args), "plans.csv")
     if args.report_only and not (out / results_file).is_file():
         raise ValueError(f"--report-only: {out} holds no {results_file} to report on")
     with exclusive_folder(out, "--out"):  # a second evaluation into the same folder is refused
@@ -321,14 +321,12 @@ def _evaluate_into(args: argparse.Namespace, out: Path) -> int:
     # lazy: keeps `needlesim --help` fast (loads FCL, trimesh, scipy, pandas)
     from needlesim.evaluation.oracle import load_or_compute_verdicts, read_verdicts
     from needlesim.evaluation.problems import load_or_draw_starts, problems_from_starts
-    from needlesim.evaluation.open_protocol import read_screening, shortfall_lines
+    from needlesim.evaluation.open_protocol import read_screening, shortfall_lines, unplanned_lines
     from needlesim.evaluation.report import ReportConfig, write_outputs
     from needlesim.evaluation.runner import ResultStore, RunConfig, default_workers, make_tasks, run_tasks
 
     protocol = protocol_of(args)
     if protocol == "noisy":  # issue 25: needlesim.cli.evaluate_noisy
-        if args.report_only and not (out / "noisy.csv").is_file():
-            raise ValueError(f"--report-only: {out} holds no noisy.csv to report on")
         return run_noisy(args, out, provenance(args, command_line(args)), _append_run)
     entry_protocol = protocol == "entry"
     info = provenance(args, command_line(args))
@@ -373,7 +371,10 @@ def _evaluate_into(args: argparse.Namespace, out: Path) -> int:
         load_or_compute_verdicts(out / "oracle.csv", problems_from_starts(starts), progress=not args.no_progress)
     plans = ResultStore(out / "plans.csv").load()
     oracle = read_verdicts(out / "oracle.csv") if (out / "oracle.csv").exists() else None
-    notes = tuple(shortfall_lines(read_screening(out / "screening.csv"))) if (out / "screening.csv").exists() else ()
+    notes: tuple[str, ...] = ()
+    if (out / "screening.csv").exists():
+        screened = read_screening(out / "screening.csv")
+        notes = (*shortfall_lines(screened), *unplanned_lines(screened, plans["scene_id"].unique()))
     written = write_outputs(plans, out, ReportConfig(population=args.population, provenance=_provenance_lines(out),
                                                      oracle=oracle, problem_notes=notes))
     errors = int((plans["status"] == "error").sum())
