@@ -39,6 +39,7 @@ EXTRA_OF_MODULE: dict[str, str] = {
     "requests": "zoo",
     "ray": "ray",
     "optuna": "ray",
+    "optuna": "ray",
     "numba": "fast",
     "nilearn": "templates",
 }

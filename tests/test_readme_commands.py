@@ -54,6 +54,8 @@ def test_every_command_parses(command):
         from needlesim.training.cli import build_parser as training_parser
 
         training_parser("sac").parse_args(words[3:])
+    elif words[:2] == ["python", "-m"] and words[2].startswith("needlesim."):
+        assert importlib.util.find_spec(words[2]) is not None, command  # an installed module, run as written
     else:
         assert words[:3] == ["python", "-m", "rl_zoo3.train"], command
         assert '"$(needlesim config-path sac)"' in command  # the installed config, from any folder
