@@ -23,6 +23,7 @@ import logging
 import platform
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,7 +34,7 @@ import torch
 import yaml
 from stable_baselines3 import HerReplayBuffer
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.callbacks import CallbackList
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.logger import CSVOutputFormat, Logger, TensorBoardOutputFormat
 from stable_baselines3.common.noise import (
     ActionNoise,
@@ -56,6 +57,12 @@ from needlesim.training.callbacks import (
     remove_unfinished_sets,
     save_checkpoint,
     save_model_atomic,
+)
+from needlesim.training.demonstrations import (
+    DemoConfig,
+    DemoReplayBuffer,
+    apply_demonstrations,
+    generate_demonstrations,
 )
 from needlesim.training.config import ALGORITHMS, OFF_POLICY, TrainConfig, config_from_mapping
 from needlesim.training.heldout import (
@@ -139,6 +146,10 @@ def build_model(config: TrainConfig, env: VecEnv, seed: int, device: str = "auto
             kwargs["replay_buffer_class"] = HerReplayBuffer
             # The needle env's compute_reward needs each transition's info (events, step start).
             kwargs["replay_buffer_kwargs"] = {"copy_info_dict": True, **config.her_kwargs}
+        fraction = DemoConfig.from_mapping(config.demonstrations).demo_fraction if config.demonstrations else 0.0
+        if fraction > 0:  # demonstrations kept apart, a fixed share of every batch
+            kwargs["replay_buffer_class"] = DemoReplayBuffer
+            kwargs["replay_buffer_kwargs"] = {"demo_fraction": fraction}
     return cls(policy, env, policy_kwargs=sb3_policy_kwargs(config), seed=seed, device=device, verbose=0, **kwargs)
 
 
@@ -243,8 +254,10 @@ def run_completed(out: Path) -> bool:
     return status == "completed" and (out / "model.zip").is_file()
 
 
-def train(opts: RunOptions) -> RunResult:
-    """Train (or resume) one run and evaluate it; see the module docstring for the folder layout."""
+def train(opts: RunOptions, extra_callbacks: Sequence[BaseCallback] = ()) -> RunResult:
+    """Train (or resume) one run and evaluate it; see the module docstring for the folder layout.
+
+    ``extra_callbacks`` run after the trainer's own (e.g. the sweep's periodic validation report)."""
     cfg = opts.config
     out = Path(opts.out)
     needle = envs.is_needle_env(cfg.env_id)
@@ -272,6 +285,9 @@ def train(opts: RunOptions) -> RunResult:
     if remaining <= 0 and not finishing:
         raise ValueError(f"--timesteps: the run already has {start} steps >= {cfg.n_timesteps}; pass a larger --timesteps")
     model.set_logger(make_logger(out, start))
+    demo_record = None
+    if needle and cfg.demonstrations and not opts.resume:  # on resume the replay buffer holds them already
+        demo_record = _learn_from_demonstrations(model, env, opts, out)
     stats = EpisodeStats(window=100)
     interrupt = GracefulInterrupt()
     callbacks = CallbackList([
@@ -279,6 +295,7 @@ def train(opts: RunOptions) -> RunResult:
         ProgressCallback(stats, cfg.n_timesteps, disable=not opts.progress),
         SafeCheckpointCallback(max(opts.checkpoint_freq // env.num_envs, 1), str(out / "checkpoints")),
         interrupt,
+        *extra_callbacks,
     ])
     t0 = time.perf_counter()
     if finishing:  # killed after its last checkpoint: only the final model, evaluation and summary remain
@@ -301,6 +318,9 @@ def train(opts: RunOptions) -> RunResult:
         "train_collision_rate_last100": stats.mean("collision"),
         "train_scenes": len(opts.train_scenes),
     }
+    if demo_record is not None:
+        summary["demonstrations"] = demo_record
+        summary["train_wall_time_s"] = round(wall + demo_record["total_seconds"], 2)
     if interrupt.interrupted:
         summary["status"] = "interrupted"
         write_json(out / "summary.json", summary)
@@ -315,6 +335,23 @@ def train(opts: RunOptions) -> RunResult:
         summary["heldout"] = _evaluate_and_record(model, opts, out)
     write_json(out / "summary.json", summary)
     return RunResult(out, "completed", model.num_timesteps, summary)
+
+
+def _learn_from_demonstrations(model: BaseAlgorithm, env: VecEnv, opts: RunOptions, out: Path) -> dict[str, Any]:
+    """Make the planner demonstrations on the training scenes (``<out>/demonstrations.npz``) and
+    apply them to the fresh ``model`` (:mod:`needlesim.training.demonstrations`); their time is part
+    of the run's training time."""
+    t0 = time.perf_counter()
+    demo_config = DemoConfig.from_mapping(opts.config.demonstrations)
+    single = envs.make_env(opts.config, opts.train_scenes)
+    demos = generate_demonstrations(single, demo_config, progress=opts.progress, starts=envs.start_pool(env))
+    single.close()
+    demos.save(out / "demonstrations.npz")
+    record = apply_demonstrations(model, env, demos, demo_config, seed=opts.seed)
+    record["total_seconds"] = round(time.perf_counter() - t0, 2)
+    log.info("demonstrations: %d transitions from %d plans, applied in %.1f s", record["transitions"],
+             record["replayed"], record["total_seconds"])
+    return record
 
 
 def _evaluate_and_record(model: BaseAlgorithm, opts: RunOptions, out: Path) -> dict[str, Any]:
