@@ -93,7 +93,9 @@ def test_evaluate_command_end_to_end(tmp_path):
     assert (out / "starts.csv").is_file() and (out / "report.md").is_file() and (out / "run.json").is_file()
     assert main(argv) == 0  # resumes: nothing left to run, outputs rebuilt
     assert len(ResultStore(out / "plans.csv").load()) == 4
-    assert main(["evaluate", "--planners", "nosuch", "--scenes", str(scenes), "--out", str(out)]) == 2
+    with pytest.raises(SystemExit) as exit_:  # an argparse usage error (the planner name's type)
+        main(["evaluate", "--planners", "nosuch", "--scenes", str(scenes), "--out", str(out)])
+    assert exit_.value.code == 2
     assert main(["evaluate", "--report-only", "--planners", "straight", "--out", str(out)]) == 0
 
 

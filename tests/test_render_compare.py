@@ -35,9 +35,11 @@ def test_compare_plans_each_planner_from_one_start(scene_path, tmp_path, capsys)
 
 def test_unknown_planner_lists_the_known_ones(scene_path, tmp_path, capsys):
     out = tmp_path / "fig4.png"
-    assert main(["compare", "--scene", str(scene_path), "--planners", "sac", "dqn", "--out", str(out)]) != 0
+    with pytest.raises(SystemExit) as exit_:  # an argparse usage error (the planner name's type)
+        main(["compare", "--scene", str(scene_path), "--planners", "sac", "dqn", "--out", str(out)])
+    assert exit_.value.code == 2
     message = capsys.readouterr().err
-    assert "dqn" in message and "known: rrt, est, kpiece, sac, ppo, ddpg, sac-sampled" in message
+    assert "dqn" in message and "choose from rrt, est, kpiece, sac, ppo, ddpg, sac-sampled" in message
     assert not out.exists()
 
 
