@@ -59,9 +59,12 @@ def connect(address: str | None, num_cpus: int | None, object_store_mb: int, att
                 # "local": a new Ray of our own, never a cluster some other "ray start" left running here.
                 # worker_niceness 0: the trials run at the command's own priority (Ray's default adds
                 # 15, which on a shared machine leaves the trials a few per cent of a core).
+                # memory_monitor_refresh_ms 0: Ray's memory monitor kills workers when the *machine*
+                # is nearly full, which on a shared machine means other people's processes; the
+                # kernel's OOM killer still acts on a real shortage.
                 ray.init(address="local", num_cpus=num_cpus, object_store_memory=object_store_mb * 2**20,
                          include_dashboard=False, log_to_driver=False, configure_logging=False,
-                         _system_config={"worker_niceness": 0})
+                         _system_config={"worker_niceness": 0, "memory_monitor_refresh_ms": 0})
             else:
                 ray.init(address=address, log_to_driver=False, configure_logging=False)
             return True
@@ -198,7 +201,8 @@ def run_tuner(out: Path, setup: TrialSetup, *, search: str, space: Any, points: 
             run_config=tune.RunConfig(
                 name=TUNE_DIR, storage_path=str(Path(out).resolve()), callbacks=[TrialsFile(Path(out), space.names, points)],
                 verbose=verbose,
-                failure_config=tune.FailureConfig(max_failures=0),
+                # a failed trial (e.g. its worker killed) runs again, resuming its run folder
+                failure_config=tune.FailureConfig(max_failures=2),
             ),
         )
     t0 = time.perf_counter()
