@@ -246,7 +246,8 @@ def plot_success_vs_budget(reports: pd.DataFrame, path: Path, title: str) -> Pat
     ax.set_xlabel("training steps (budget)")
     ax.set_ylabel("validation success (%)")
     ax.set_title(title)
-    ax.set_ylim(-2, 102)
+    top = 100 * float(reports["val_success"].max()) if len(reports) else 100.0
+    ax.set_ylim(-2, min(102.0, top + 10.0))
     ax.grid(alpha=0.3)
     if len(reports):
         ax.legend(fontsize=8, ncol=2, title="config (mean over seeds)", title_fontsize=8)
