@@ -60,11 +60,13 @@ def connect(address: str | None, num_cpus: int | None, object_store_mb: int, att
                 # worker_niceness 0: the trials run at the command's own priority (Ray's default adds
                 # 15, which on a shared machine leaves the trials a few per cent of a core).
                 # memory_monitor_refresh_ms 0: Ray's memory monitor kills workers when the *machine*
-                # is nearly full, which on a shared machine means other people's processes; the
-                # kernel's OOM killer still acts on a real shortage.
+                # is nearly full, which on a shared machine means other people's processes; and
+                # worker_oom_score_adjustment 0: Ray marks its workers as the kernel OOM killer's
+                # first victims (+1000); the trials are then as likely to go as any other process.
                 ray.init(address="local", num_cpus=num_cpus, object_store_memory=object_store_mb * 2**20,
                          include_dashboard=False, log_to_driver=False, configure_logging=False,
-                         _system_config={"worker_niceness": 0, "memory_monitor_refresh_ms": 0})
+                         _system_config={"worker_niceness": 0, "memory_monitor_refresh_ms": 0,
+                                         "worker_oom_score_adjustment": 0})
             else:
                 ray.init(address=address, log_to_driver=False, configure_logging=False)
             return True
