@@ -44,6 +44,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from needlesim.kinematics import quaternion_multiply
+from needlesim.task import check_number
 
 __all__ = ["DEFAULT_NOISE", "NOISE_PRESETS", "ExecutionNoise", "NoiseState", "resolve_noise"]
 
@@ -72,12 +73,8 @@ class ExecutionNoise:
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ValueError(f"execution_noise.{f.name} must be a finite number, got {value!r}")
-            if value < 0:
-                raise ValueError(f"execution_noise.{f.name} must be >= 0, got {value!r}")
-            object.__setattr__(self, f.name, float(value))
+            value = check_number("execution_noise", f.name, getattr(self, f.name), sign=">=0")
+            object.__setattr__(self, f.name, value)
         if self.roll_lag >= 1.0:
             raise ValueError(f"execution_noise.roll_lag must be < 1 (1: the tip never turns), got {self.roll_lag!r}")
 

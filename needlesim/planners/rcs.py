@@ -59,7 +59,7 @@ from needlesim.planners import kernels as kn
 from needlesim.planners.base import bevel_angles, finish_plan, no_plan, prepare_scene
 from needlesim.planners.ompl import sampling_bounds
 from needlesim.planners.sampling import grid_error_bound, scene_grid_pack, search_problem
-from needlesim.task import PAPER_TASK
+from needlesim.task import PAPER_TASK, check_number
 
 if TYPE_CHECKING:
     from needlesim.scene import Scene
@@ -120,11 +120,7 @@ class RCSConfig:
         positive = ("time_limit", "max_insertion", "target_radius", "cell_mm", "heading_cell_rad",
                     "clearance_reference")
         for name in positive + ("needle_radius", "clearance_weight", "weight"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ValueError(f"RCSConfig.{name} must be a finite number, got {value!r}")
-            if value < 0 or (name in positive and value == 0):
-                raise ValueError(f"RCSConfig.{name} must be {'>' if name in positive else '>='} 0, got {value!r}")
+            check_number("RCSConfig", name, getattr(self, name), sign=">0" if name in positive else ">=0")
         if self.weight < 1.0:
             raise ValueError(f"RCSConfig.weight must be >= 1, got {self.weight!r}")
         for name, low in (("resolution", 0), ("max_resolution", 0), ("roll_steps", 2), ("budget", 1)):

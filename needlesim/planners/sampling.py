@@ -77,7 +77,7 @@ from needlesim.planners.base import (
 )
 from needlesim.planners.ompl import sampling_bounds
 from needlesim.plan import Plan
-from needlesim.task import PAPER_TASK
+from needlesim.task import PAPER_TASK, check_number
 from needlesim.env.clearance import GridClearance
 from needlesim.planners import kernels as kn
 from needlesim.tissue import resolve_tissue_model, tissue_curvature
@@ -173,11 +173,7 @@ class SamplingConfig:
         positive = ("time_limit", "max_insertion", "target_radius", "clearance_reference")
         non_negative = ("needle_radius", "bounds_margin", "clearance_weight")
         for name in positive + non_negative + ("goal_bias", "path_bias"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ValueError(f"SamplingConfig.{name} must be a finite number, got {value!r}")
-            if value < 0 or (name in positive and value == 0):
-                raise ValueError(f"SamplingConfig.{name} must be {'>' if name in positive else '>='} 0, got {value!r}")
+            check_number("SamplingConfig", name, getattr(self, name), sign=">0" if name in positive else ">=0")
         check_exemption(self.entry_exemption)
         for name in ("goal_bias", "path_bias"):
             if not 0.0 <= getattr(self, name) <= 1.0:
