@@ -98,6 +98,16 @@ def _mismatch_message(source: str, diffs: list[str]) -> str:
             + "\n(was it trained with another --observation mode, or with/without --her?)")
 
 
+def saved_policy_module(path: str | Path) -> str:
+    """The module a model zip's metadata names for its pickled policy class (``""`` if none)."""
+    try:
+        with zipfile.ZipFile(path) as zf:
+            data = json.loads(zf.read("data"))
+    except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
+        raise ValueError(f"model {str(path)!r} is not a stable-baselines3 model file: {exc}") from exc
+    return str(data.get("policy_class", {}).get("__module__", ""))
+
+
 def algo_of(path: str | Path) -> str:
     """The algorithm of a saved model: from ``config.yaml`` beside it, else from the zip's metadata."""
     path = Path(path)
@@ -106,12 +116,7 @@ def algo_of(path: str | Path) -> str:
             data = yaml.safe_load(cfg.read_text()) or {}
             if data.get("algo") in ALGORITHMS:
                 return data["algo"]
-    try:
-        with zipfile.ZipFile(path) as zf:
-            data = json.loads(zf.read("data"))
-    except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
-        raise ValueError(f"model {str(path)!r} is not a stable-baselines3 model file: {exc}") from exc
-    module = str(data.get("policy_class", {}).get("__module__", ""))
+    module = saved_policy_module(path)
     for key, algo in (("sac", "sac"), ("td3", "ddpg"), ("ddpg", "ddpg"), ("ppo", "ppo"), ("needlesim.networks", "ppo"), ("training.policies", "ppo")):
         if key in module:
             return algo
@@ -140,9 +145,8 @@ def custom_objects(path: str | Path, for_training: bool = False) -> dict[str, An
     ``for_training``), and the paper's policy class for a model that pickled its old module path."""
     out: dict[str, Any] = {} if for_training else dict(INFERENCE_OBJECTS)
     try:
-        with zipfile.ZipFile(path) as zf:
-            module = str(json.loads(zf.read("data")).get("policy_class", {}).get("__module__", ""))
-    except (OSError, KeyError, zipfile.BadZipFile, json.JSONDecodeError, AttributeError, UnicodeDecodeError):
+        module = saved_policy_module(path)
+    except (ValueError, AttributeError):  # not a readable model zip: check_model_file / SB3 say why
         module = ""
     if module in LEGACY_POLICY_MODULES:
         from needlesim.networks import PaperActorCriticPolicy  # lazy: torch only when loading such a model
