@@ -160,3 +160,29 @@ def test_critic_matches_torch(random_sac: Path, random_ppo: Path) -> None:
                 assert not critic.has_q
                 with pytest.raises(ValueError, match="no Q"):
                     critic.q(observations, np.zeros((5, 1)))
+
+
+@pytest.mark.parametrize("fallback_time", ["own", "shared"])
+def test_fallback_gets_its_own_time_limit(blocked_scene, random_sac: Path, monkeypatch: pytest.MonkeyPatch,  # noqa: F811
+                                          fallback_time: str) -> None:
+    """``fallback_time="own"``: fastrrt gets the whole ``time_limit`` after the policy phase (so
+    load that slows the policy phase cannot starve it); ``"shared"``: what the phase left."""
+    from needlesim.planners import search
+
+    budgets: list[tuple[float, float]] = []
+    original = search._BatchSearch._sampling_search
+
+    def spy(self, job: int, seconds: float):
+        budgets.append((seconds, float(self.spent[job])))
+        return original(self, job, seconds)
+
+    monkeypatch.setattr(search._BatchSearch, "_sampling_search", spy)
+    lean = {"model_path": random_sac, "samples": 1, "max_rounds": 1, "branch_nodes": 1, "branch_rolls": 1,
+            "branch_dives": 1, "seed": 0}
+    plan = make_planner("sac-search", time_limit=5.0, fallback_time=fallback_time, **lean).plan(blocked_scene, START)
+    assert plan.reached_target and plan.info["fallback_used"]
+    (seconds, spent), = budgets
+    assert spent > 0
+    assert seconds == (5.0 if fallback_time == "own" else pytest.approx(5.0 - spent))
+    with pytest.raises(ValueError, match="fallback_time must be one of"):
+        SearchConfig(fallback_time="half")

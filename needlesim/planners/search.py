@@ -20,9 +20,11 @@ and of AlphaZero's policy-as-proposal / critic-as-heuristic search):
    rolled out, in one batch per round.
 3. **Fallback**: when a problem's proposals are exhausted (no open node left) or its policy
    phase has used ``policy_fraction`` of the time limit, the batched RRT ``fastrrt``
-   (:mod:`needlesim.planners.sampling`) continues from the policy's whole tree for the rest
-   of the time limit (its samples extend the nearest node, the policy's included), so the
-   search is complete in fastrrt's sense. ``fallback="group"`` runs it only for a
+   (:mod:`needlesim.planners.sampling`) searches with its own full ``time_limit``
+   (``fallback_time="own"``, the default: the policy phase comes on top, so a problem costs
+   at most ``(1 + policy_fraction) * time_limit`` and the search solves what fastrrt with
+   the same limit and seed solves, whatever the load) or the rest of the time limit
+   (``"shared"``), so the search is complete in fastrrt's sense. ``fallback="group"`` runs it only for a
    ``(scene, starts, target)`` group none of whose starts is solved (the entry search needs
    one good entry, not every one); ``"none"`` never.
 
@@ -66,11 +68,15 @@ from needlesim.env.clearance import GridClearance
 if TYPE_CHECKING:
     from needlesim.scene import Scene
 
-__all__ = ["SEARCH_FALLBACKS", "SearchConfig", "PolicySearchPlanner"]
+__all__ = ["FALLBACK_TIMES", "SEARCH_FALLBACKS", "SearchConfig", "PolicySearchPlanner"]
 
 SEARCH_FALLBACKS = ("each", "group", "none")
 """When the sampling fallback runs: for every unsolved start, only for a group with none
 solved, never."""
+
+FALLBACK_TIMES = ("own", "shared")
+"""The fallback's time: the full ``time_limit`` on top of the policy phase, or what the policy
+phase left of it."""
 
 _REACHED, _DEPTH = 1, 4  # rollout termination codes (needlesim.env.vector.TERMINATION_CODES)
 
@@ -91,6 +97,8 @@ class SearchConfig(PolicyConfig):
         policy_fraction: share of ``time_limit`` the proposal and branching rounds may use
             before the fallback takes over (1: the fallback only runs once no node is open).
         fallback: ``"each"``, ``"group"`` or ``"none"`` (:data:`SEARCH_FALLBACKS`; module docstring).
+        fallback_time: ``"own"`` (the fallback gets the full ``time_limit``, the policy phase
+            on top) or ``"shared"`` (what the policy phase left of it) (:data:`FALLBACK_TIMES`).
         fallback_tree: start the fallback's tree with the policy's nodes (True) or from the
             start alone with fastrrt's own seed (False: the fallback then repeats fastrrt's
             very search, so the search solves what fastrrt solves in the time left).
@@ -107,6 +115,7 @@ class SearchConfig(PolicyConfig):
     max_rounds: int = 16
     policy_fraction: float = 0.2
     fallback: str = "each"
+    fallback_time: str = "own"
     fallback_tree: bool = False
     anytime: bool = False
 
@@ -129,6 +138,8 @@ class SearchConfig(PolicyConfig):
             raise ValueError(f"SearchConfig.policy_fraction must be in (0, 1], got {self.policy_fraction!r}")
         if self.fallback not in SEARCH_FALLBACKS:
             raise ValueError(f"SearchConfig.fallback must be one of {SEARCH_FALLBACKS}, got {self.fallback!r}")
+        if self.fallback_time not in FALLBACK_TIMES:
+            raise ValueError(f"SearchConfig.fallback_time must be one of {FALLBACK_TIMES}, got {self.fallback_time!r}")
 
 
 class _Nodes:
@@ -451,7 +462,7 @@ class _BatchSearch:
 
     # ------------------------------------------------------------------ fallback and results
     def _fall_back(self) -> None:
-        """fastrrt from each unsolved job's tree for the rest of its time limit."""
+        """fastrrt for each unsolved job: its own ``time_limit`` or the rest of it (``fallback_time``)."""
         config = self.config
         if config.fallback == "none":
             return
@@ -459,7 +470,7 @@ class _BatchSearch:
         for job, best in enumerate(self.best):
             if best is not None or (config.fallback == "group" and int(self.group[job]) in solved_groups):
                 continue
-            remaining = config.time_limit - self.spent[job]
+            remaining = config.time_limit - (self.spent[job] if config.fallback_time == "shared" else 0.0)
             if remaining <= 0:
                 continue
             self.fallback[job] = self._sampling_search(job, remaining)
