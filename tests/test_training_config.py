@@ -11,7 +11,7 @@ from needlesim.networks import PaperActorCriticPolicy
 
 
 def test_sac_config_is_the_papers() -> None:
-    c = load_config("sac")
+    c = load_config("sac", "paper")  # sac.yaml; the default of python -m training.sac is sac_fast.yaml
     h = c.hyperparams
     assert c.policy == "MlpPolicy"
     assert c.policy_kwargs["net_arch"] == [256, 256]
@@ -48,6 +48,18 @@ def test_ppo_config_is_the_papers() -> None:
     assert h["gamma"] == pytest.approx(0.99)
     assert h["gae_lambda"] == pytest.approx(0.95)
     assert h["clip_range"] == pytest.approx(0.2)
+
+
+def test_sac_default_keeps_the_papers_networks_and_changes_only_run_settings() -> None:
+    paper, default = load_config("sac", "paper"), load_config("sac")
+    assert default == load_config("sac", CONFIG_DIR / "sac_fast.yaml")
+    assert default.policy == paper.policy and default.policy_kwargs == paper.policy_kwargs
+    for key in ("buffer_size", "batch_size", "gamma", "tau", "train_freq", "gradient_steps"):
+        assert default.hyperparams[key] == paper.hyperparams[key]
+    assert default.hyperparams["learning_rate"] == pytest.approx(1e-3)
+    assert default.hyperparams["ent_coef"] == "auto_0.1" and "ent_coef" not in paper.hyperparams
+    assert default.vector_env and default.start_pool == 64 and not paper.vector_env
+    assert default.env_kwargs == paper.env_kwargs and default.n_envs == paper.n_envs
 
 
 @pytest.mark.parametrize("algo", ["sac", "ppo", "ddpg"])

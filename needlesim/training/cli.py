@@ -37,8 +37,9 @@ def build_parser(algo: str) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog=f"python -m training.{algo}",
         description=(
-            f"Train {name} (stable-baselines3) on the needle-steering environment with the FNPG-NH "
-            f"paper's hyperparameters ({default_config_path(algo).relative_to(Path(__file__).resolve().parent.parent)}), "
+            f"Train {name} (stable-baselines3) on the needle-steering environment with the config "
+            f"{default_config_path(algo).relative_to(Path(__file__).resolve().parent.parent)} "
+            "(--config paper: the FNPG-NH paper's hyperparameters), "
             "then evaluate it on held-out test scenes beside a random policy. "
             "Ctrl-C saves a checkpoint; --resume continues it."
         ),

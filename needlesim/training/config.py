@@ -130,8 +130,10 @@ class TrainConfig:
         return out
 
 
-# The config `python -m training.<algo>` uses without --config (the file name in CONFIG_DIR).
-DEFAULT_CONFIG_FILES = {"sac": "sac.yaml", "ppo": "ppo.yaml", "ddpg": "ddpg.yaml"}
+# The config `python -m training.<algo>` uses without --config (the file name in CONFIG_DIR). SAC's
+# default is sac_fast.yaml (issue 23's main job: the paper's networks, faster run settings);
+# `--config paper` is sac.yaml, the paper's hyperparameters exactly.
+DEFAULT_CONFIG_FILES = {"sac": "sac_fast.yaml", "ppo": "ppo.yaml", "ddpg": "ddpg.yaml"}
 
 
 def default_config_path(algo: str) -> Path:
