@@ -66,6 +66,7 @@ def check_run_folder(out: Path, algo: str, steps: int) -> None:
     assert doc["env_config"]["observation"] == "goal"
     summary = json.loads((out / "summary.json").read_text())
     assert summary["timesteps"] == steps and summary["status"] == "completed"
+    assert len(summary["load_average"]) == 2 and min(summary["load_average"]) >= 0
     report = json.loads((out / "evaluation.json").read_text())
     for policy in ("trained", "random"):
         for key in ("success_rate", "collision_rate", "mean_path_length_mm", "mean_min_clearance_mm",
@@ -94,9 +95,10 @@ def test_ppo_and_ddpg_run_folders(algo: str, scenes: dict[str, Path], tmp_path: 
 
 def test_her_run(scenes: dict[str, Path], tmp_path: Path) -> None:
     out = tmp_path / "her"
-    assert sac.main(tiny_args("sac", scenes, out, 200, "--her")) == 0
+    # HER runs on the Python envs: the paper config (the default sac_fast.yaml uses the vector env)
+    assert sac.main(tiny_args("sac", scenes, out, 200, "--config", "paper", "--her")) == 0
     assert yaml.safe_load((out / "config.yaml").read_text())["hyperparameters"]["her"] is True
-    env = make_env(load_config("sac", overrides=["her=true"]), [scenes["test"]])
+    env = make_env(load_config("sac", "paper", overrides=["her=true"]), [scenes["test"]])
     model = load_model(out / "model.zip", env)  # inference: no HER buffer
     obs, _ = env.reset(seed=0)
     assert env.action_space.contains(model.predict(obs, deterministic=True)[0])
@@ -216,6 +218,7 @@ def test_load_model_reports_space_mismatch(sac_run: Path, scenes: dict[str, Path
         ("sac", ["--set", "bogus_key=1"], "unknown option 'bogus_key' for SAC"),
         ("sac", ["--observation", "telepathy"], "--observation"),
         ("ppo", ["--her"], "unrecognized arguments: --her"),
+        ("sac", ["--her"], "HER on the Python envs (SAC: --config paper --her)"),
     ],
 )
 def test_bad_flags_give_clear_errors(algo: str, argv: list[str], message: str, scenes: dict[str, Path],

@@ -10,7 +10,7 @@ import pytest
 from needlesim.training import curves, run_table
 
 
-def _run(folder, seed: int, success: float, steps=(1000, 2000, 3000), rates=(0.0, 0.5, 1.0)):
+def _run(folder, seed: int, success: float, steps=(1000, 2000, 3000), rates=(0.0, 0.5, 1.0), load=None):
     folder.mkdir()
     pd.DataFrame({"time/total_timesteps": steps, "needle/success_rate": rates,
                   "needle/collision_rate": [0.1] * len(steps)}).to_csv(folder / "progress_0.csv", index=False)
@@ -18,6 +18,8 @@ def _run(folder, seed: int, success: float, steps=(1000, 2000, 3000), rates=(0.0
                "steps_per_s": 50.0,
                "heldout": {"episodes": 100, "trained": {"success_rate": success, "collision_rate": 0.1},
                            "random": {"success_rate": 0.1, "collision_rate": 0.2}}}
+    if load is not None:
+        summary["load_average"] = load
     (folder / "summary.json").write_text(json.dumps(summary))
     return folder
 
@@ -45,13 +47,16 @@ def test_curves_cli_writes_a_png_and_names_a_bad_folder(tmp_path, capsys):
 
 
 def test_run_table_groups_seeds(tmp_path, capsys):
-    runs = [_run(tmp_path / f"s{i}", i, rate) for i, rate in enumerate((0.8, 0.6, 0.7))]
+    runs = [_run(tmp_path / f"s{i}", i, rate, load=[1.5, 2.25] if i == 0 else None)
+            for i, rate in enumerate((0.8, 0.6, 0.7))]
     out = tmp_path / "t"
     assert run_table.main([str(r) for r in runs] + ["--labels", "A", "A", "A", "--out", str(out)]) == 0
     table = pd.read_csv(out.with_suffix(".csv"))
     assert table["heldout_success"].tolist() == [0.8, 0.6, 0.7]
     text = out.with_suffix(".md").read_text()
     assert "| A | 3 (0,1,2) | 70.0% ± 10.0% [60%, 80%] | 10.0% | 7.0x |" in text
+    assert "| 80% | 10% | 10% | 20% | 1.5-2.2 |" in text  # the run's load average, start-end
+    assert "| 60% | 10% | 10% | 20% | - |" in text  # older runs' summaries have none
     (tmp_path / "empty").mkdir()
     with pytest.raises(SystemExit):
         run_table.main([str(tmp_path / "empty"), "--out", str(tmp_path / "u")])

@@ -320,7 +320,8 @@ def config_from_mapping(algo: str, env_id: str, mapping: Mapping[str, Any]) -> T
     if not isinstance(vector_env, bool):
         raise ConfigError(f"option 'vector_env' must be true or false, got {vector_env!r}")
     if vector_env and her:
-        raise ConfigError("option 'vector_env': the vector env has no goal-conditioned (HER) form; use her: false")
+        raise ConfigError("option 'vector_env': the vector env has no goal-conditioned (HER) form; use her: false, "
+                          "or HER on the Python envs (SAC: --config paper --her)")
     start_pool = m.pop("start_pool", 0)
     if isinstance(start_pool, bool) or not isinstance(start_pool, int) or start_pool < 0:
         raise ConfigError(f"option 'start_pool' must be an integer >= 0 (starts per scene; 0: off), got {start_pool!r}")

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import platform
 import sys
 import time
@@ -297,6 +298,7 @@ def train(opts: RunOptions, extra_callbacks: Sequence[BaseCallback] = ()) -> Run
         interrupt,
         *extra_callbacks,
     ])
+    load_at_start = os.getloadavg()[0]
     t0 = time.perf_counter()
     if finishing:  # killed after its last checkpoint: only the final model, evaluation and summary remain
         log.info("--resume: training reached %d steps; finishing the run", start)
@@ -317,6 +319,8 @@ def train(opts: RunOptions, extra_callbacks: Sequence[BaseCallback] = ()) -> Run
         "train_success_rate_last100": stats.mean("success"),
         "train_collision_rate_last100": stats.mean("collision"),
         "train_scenes": len(opts.train_scenes),
+        # 1-minute load average at the start and end of training: wall times compare only at a similar load
+        "load_average": [round(load_at_start, 2), round(os.getloadavg()[0], 2)],
     }
     if demo_record is not None:
         summary["demonstrations"] = demo_record

@@ -39,6 +39,7 @@ def run_row(run: Path, label: str) -> dict[str, Any]:
         "steps_per_s": s["steps_per_s"], "episodes": s["heldout"]["episodes"],
         "heldout_success": trained["success_rate"], "random_success": rand["success_rate"],
         "heldout_collision": trained["collision_rate"], "random_collision": rand["collision_rate"],
+        "load_average": "-".join(f"{v:.1f}" for v in s["load_average"]) if "load_average" in s else "",
     }
 
 
@@ -58,12 +59,12 @@ def group_rows(table: pd.DataFrame) -> list[dict[str, Any]]:
 
 def markdown(table: pd.DataFrame) -> str:
     """The Markdown form: per-run rows, then mean +- std [min, max] per label."""
-    lines = ["| label | seed | observation | steps | train wall (min) | steps/s | held-out success | random | collision | random collision |",
-             "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|"]
+    lines = ["| label | seed | observation | steps | train wall (min) | steps/s | held-out success | random | collision | random collision | load (start-end) |",
+             "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in table.to_dict("records"):
         lines.append(f"| {r['label']} | {r['seed']} | {r['observation']} | {r['timesteps']:,} | {r['train_wall_min']:.1f} | "
                      f"{r['steps_per_s']:,.0f} | {r['heldout_success']:.0%} | {r['random_success']:.0%} | "
-                     f"{r['heldout_collision']:.0%} | {r['random_collision']:.0%} |")
+                     f"{r['heldout_collision']:.0%} | {r['random_collision']:.0%} | {r['load_average'] or '-'} |")
     lines += ["", "| label | runs (seeds) | held-out success, mean ± std [min, max] | random | ratio of means | "
                   "collision | steps/s | train wall (min) |",
               "|---|---|---:|---:|---:|---:|---:|---:|"]
