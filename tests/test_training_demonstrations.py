@@ -160,6 +160,7 @@ def test_trainer_runs_the_demonstration_route(scene_file: Path, tmp_path: Path) 
     out = tmp_path / "run"
     args = ["--scenes", str(scene_file), "--eval-scenes", str(scene_file), "--eval-starts", "2",
             "--timesteps", "60", "--n-envs", "2", "--no-progress", "--video-episodes", "0", "--out", str(out),
+            "--config", "paper",  # the Python envs: starts_per_scene fresh draws (the default's start pool has 64)
             "--set", "policy_kwargs.net_arch=[32,32]", "--set", "demonstrations.starts_per_scene=4",
             "--set", "demonstrations.bc_steps=50", "--set", "demonstrations.critic_steps=10"]
     assert sac.main(args) == 0
