@@ -51,7 +51,7 @@ from needlesim.fcl_objects import mesh_object
 from needlesim.labels import LABEL_IDS
 from needlesim.data import models_dir
 from needlesim.planners.rollout import NumpyActor
-from needlesim.planners.rollout import record_plan, rollout
+from needlesim.planners.rollout import record_plan, rollout, rollout_path
 
 if TYPE_CHECKING:
     from needlesim.scene import Scene
@@ -180,6 +180,7 @@ class PolicyPlanner:
         self._actor: Any = None
         self._contexts: dict[tuple[int, tuple[float, ...]], tuple[Any, Any]] = {}
         self._banks: dict[tuple[int, ...], tuple[list[Any], Any]] = {}
+        self._grid_tables: dict[int, tuple[Any, Any]] = {}
 
     # ------------------------------------------------------------------ set-up
     def _read_run_config(self) -> tuple[Any, bool, str | None, float]:
@@ -258,7 +259,7 @@ class PolicyPlanner:
         """Roll the policy out from ``start`` (a position: the episode starts in the
         insertion frame; or a :class:`~needlesim.kinematics.Pose`, possibly tilted) toward
         ``target`` (default: the scene's target)."""
-        if self.config.samples > 1:  # the sampled rollouts run batched
+        if self.config.samples > 1 or self._compiled(scene, target):  # the batched (compiled) rollout
             return self.plan_problems([(scene, [start], target)])[0][0]
         config = self.env_config
         pose = resolve_start(start)
@@ -299,6 +300,19 @@ class PolicyPlanner:
         return finish_plan(scene, plan, needle_radius=config.needle_radius, max_insertion=config.max_insertion,
                            status=None if plan.reached_target else plan.status)
 
+
+    def _compiled(self, scene: "Scene", target: Any) -> bool:
+        """Whether the rollout on ``scene`` runs on the compiled kernel (then :meth:`plan`
+        takes the batched path: the same rollout as the environment's to float rounding, at a
+        fraction of the cost); a HER model never does. Builds the scene's context (set-up)."""
+        if self.her:
+            return False
+        try:
+            centre = resolve_target(scene, target)
+        except ValueError:
+            return False  # plan() reports the bad target
+        context = self._batch_context(scene, centre)
+        return rollout_path(self.env_config, self._actor, [context]) == "compiled"
 
     # ------------------------------------------------------------------ batched planning
     def _batch_context(self, scene: "Scene", centre: np.ndarray) -> Any:
@@ -343,6 +357,21 @@ class PolicyPlanner:
                 self._banks = {k: v for k, v in self._banks.items() if not set(k) & set(key)}
             cached = (list(contexts), GridBank([c.clearance for c in contexts]))
             self._banks[key] = cached
+        return cached[1]
+
+    def _grids(self, contexts: list[Any]) -> Any:
+        """The compiled rollout's tables of :meth:`_bank`'s bank (built once per bank, set-up;
+        None when the rollout runs in numpy)."""
+        if rollout_path(self.env_config, self._actor, contexts) != "compiled":
+            return None
+        bank = self._bank(contexts)
+        cached = self._grid_tables.get(id(bank))
+        if cached is None or cached[0] is not bank:
+            # lazy: the compiled rollout's driver is needed only when it runs
+            from needlesim.planners.compiled_rollout import bank_tables
+
+            cached = (bank, bank_tables(bank))
+            self._grid_tables = {id(bank): cached}
         return cached[1]
 
     def plan_many(self, scene: "Scene", starts: Sequence[Any], target: Any = None) -> list[Plan]:
@@ -403,14 +432,16 @@ class PolicyPlanner:
         scene_of = np.repeat([j[3] for j in jobs], k)
         poses = np.repeat(np.stack([j[2] for j in jobs]), k, axis=0)  # (M, 7) start poses
         explore = np.tile(np.arange(k) > 0, len(jobs))
+        grids = self._grids(contexts)
         records, elapsed = rollout(contexts, scene_of, poses[:, :3], config, self._actor, self._bank(contexts),
                                    explore=explore, rng=np.random.default_rng(self.config.seed),
-                                   quaternions=poses[:, 3:])
+                                   quaternions=poses[:, 3:], grids=grids)
         share = elapsed / len(jobs)
         info = {"model_path": str(self.model_path), "deterministic": k == 1, "her": False,
                 "observation": config.observation, "action_mode": config.action_mode,
                 "rollout": "batched", "batch_size": len(jobs), "batch_rollout_s": elapsed, "samples": k,
-                "temperature": self.config.temperature}
+                "temperature": self.config.temperature,
+                "rollout_path": rollout_path(config, self._actor, contexts)}
         if self.config_note:
             info["note"] = self.config_note
         for index, (p, slot, _, c) in enumerate(jobs):

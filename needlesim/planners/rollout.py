@@ -15,6 +15,7 @@ rejects is never a success, whatever the rollout said.
 
 from __future__ import annotations
 
+import functools
 import time
 from typing import Any, Callable, Sequence
 
@@ -23,7 +24,7 @@ import numpy as np
 from needlesim.plan import Plan
 from gymnasium import spaces
 
-__all__ = ["NumpyActor", "apply_layers", "record_plan", "rollout", "torch_layers"]
+__all__ = ["NumpyActor", "apply_layers", "record_plan", "rollout", "rollout_path", "torch_layers"]
 
 _STATUS = {0: "max_depth", 1: "reached", 2: "collision", 3: "out_of_bounds", 4: "max_depth"}
 
@@ -147,6 +148,15 @@ class NumpyActor:
         self.high = np.asarray(space.high, dtype=np.float64)
         self.observation_size = int(np.prod(model.observation_space.shape))
 
+    @functools.cached_property
+    def kernel_tables(self) -> Any:
+        """The compiled rollout's tables of this actor
+        (:func:`needlesim.planners.compiled_rollout.actor_tables`), or why it has none (a string)."""
+        # lazy: the compiled rollout's driver is needed only when it runs
+        from needlesim.planners.compiled_rollout import actor_tables
+
+        return actor_tables(self)
+
     def _extractor(self, extractor: Any) -> None:
         if type(extractor).__name__ != "FlattenExtractor":
             raise ValueError(f"the fast rollout needs SB3's FlattenExtractor, got {type(extractor).__name__}")
@@ -201,6 +211,8 @@ def rollout(
     quaternions: np.ndarray | None = None,
     state: dict[str, np.ndarray] | None = None,
     first_actions: np.ndarray | None = None,
+    grids: Any = None,
+    compiled: bool = True,
 ) -> tuple[list[dict[str, Any]], float]:
     """Roll the actor out from ``starts`` (M, 3) mm, needle m on ``contexts[scene_of[m]]``,
     in the insertion frame or in ``quaternions`` (M, 4) (tilted starts, observed in their
@@ -216,6 +228,11 @@ def rollout(
     (n,), ``actions`` (n,) the clipped actions, ``clearances`` (n,) grid clearance in mm at
     each step's end, ``termination`` code, ``min_clearance``: the smallest of
     ``clearances``, inf for none) and the wall time of the rollout in seconds.
+
+    The rollout runs compiled (:mod:`needlesim.planners.compiled_rollout`: the same rollouts
+    to float rounding) when ``compiled`` and :func:`rollout_path` allow it, else in numpy.
+    ``grids``: the bank's :class:`~needlesim.planners.compiled_rollout.BankTables` if built
+    already (a one-scene bank's tables copy its grids).
     """
     # lazy: loads FCL, trimesh, scipy; needed only when this runs
     from needlesim.env.vector import NeedleBatch
@@ -225,6 +242,17 @@ def rollout(
     sampled = np.zeros(m, dtype=bool) if explore is None else np.asarray(explore, dtype=bool).reshape(m)
     if sampled.any() and (rng is None or not hasattr(actor, "sample")):
         raise ValueError("explore needs an actor with a sample(observations, rng) method and an rng")
+    if compiled and rollout_path(config, actor, contexts) == "compiled":
+        # lazy: numba and the kernel's driver load only when a compiled rollout runs
+        from needlesim.clearance_grid import GridBank
+        from needlesim.planners.compiled_rollout import bank_tables, compiled_rollout
+        from needlesim.planners.rollout_kernels import load_rollout_kernel
+
+        if grids is None:
+            grids = bank_tables(bank if bank is not None else GridBank([c.clearance for c in contexts]))
+        records, elapsed, _ = compiled_rollout(load_rollout_kernel(), actor.kernel_tables, grids, contexts, scene_of,
+                                               starts, config, actor, sampled, rng, quaternions, state, first_actions)
+        return records, elapsed
     # Contact fractions only where the outcome depends on them: the same terminations (tested).
     batch = NeedleBatch(contexts, config, m, exact_fractions=False, bank=bank)
     began = time.perf_counter()
@@ -273,6 +301,19 @@ def rollout(
         for j in range(m)
     ]
     return records, elapsed
+
+
+def rollout_path(config: Any, actor: Any, contexts: Sequence[Any]) -> str:
+    """``"compiled"`` when :func:`rollout` runs this task, actor and scenes on the compiled
+    kernel, else ``"numpy (<why>)"`` (for ``plan.info["rollout_path"]``)."""
+    # lazy: numba and the kernel's driver load only when a compiled rollout can run
+    from needlesim.planners.compiled_rollout import unsupported
+    from needlesim.planners.rollout_kernels import load_rollout_kernel
+
+    reason = unsupported(config, actor, contexts)
+    if reason is None and load_rollout_kernel() is None:
+        reason = "numba is not available"
+    return "compiled" if reason is None else f"numpy ({reason})"
 
 
 def record_plan(record: dict[str, Any], target: np.ndarray, config: Any, planner: str, seconds: float,

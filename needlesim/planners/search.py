@@ -61,7 +61,7 @@ from needlesim.plan import Plan
 from needlesim.planners.base import finish_plan
 from needlesim.planners.critic import NumpyCritic
 from needlesim.planners.policy import PolicyConfig, PolicyPlanner
-from needlesim.planners.rollout import record_plan, rollout
+from needlesim.planners.rollout import record_plan, rollout, rollout_path
 from needlesim.planners.sampling import SamplingConfig, _Search, kernel_context
 from needlesim.env.clearance import GridClearance
 
@@ -229,6 +229,7 @@ class _BatchSearch:
         self.planner, self.config, self.env_config = planner, planner.config, planner.env_config
         self.contexts, self.centres = contexts, centres
         self.bank = planner._bank(contexts)
+        self.grids = planner._grids(contexts)  # the compiled rollout's tables (set-up), or None
         self.critic: NumpyCritic = planner._critic  # type: ignore[assignment]
         self.actor = planner._actor
         self.jobs = jobs
@@ -246,6 +247,7 @@ class _BatchSearch:
         self.reached: list[list[tuple[int, dict[str, Any]]]] = [[] for _ in range(n)]
         self.best: list[Plan | None] = [None] * n  # the validated solution of each job
         self.best_clearance = np.full(n, -np.inf)
+        self.validation_s = np.zeros(n)  # s the validation of each job's best took (untimed)
         self.solved_at = np.full(n, math.nan)  # the job's spent time when its best was found
         self.leaves = np.zeros(n, dtype=np.int64)
         self.rejected = np.zeros(n, dtype=np.int64)
@@ -268,7 +270,7 @@ class _BatchSearch:
         nodes, config = self.nodes, self.env_config
         records, elapsed = rollout(self.contexts, self.context_of[nodes.job[starts]], nodes.position[starts], config,
                                    self.actor, self.bank, explore=explore, rng=self.rng,
-                                   state=self._state(starts), first_actions=first_actions)
+                                   state=self._state(starts), first_actions=first_actions, grids=self.grids)
         began = time.perf_counter()
         self.counts["rollouts"] += len(records)
         for start, record in zip(starts, records):
@@ -327,10 +329,16 @@ class _BatchSearch:
         config = self.config
         k = config.samples
         n = len(self.jobs)
-        explore = np.tile(np.arange(k) > 0, n)
-        records = self._dive(np.repeat(self.roots, k), None, explore)
-        self.proposals = records[::k]
+        # The proposal round in two batches: the deterministic rollouts first (an easy
+        # problem's first solution costs one needle's rollout), then the sampled ones (no
+        # random draw is spent on the deterministic ones, so they are the draws of one batch).
+        self.proposals = self._dive(self.roots, None, None)
         self._mark_solved()
+        if k > 1:
+            self._dive(np.repeat(self.roots, k - 1), None, np.ones(n * (k - 1), dtype=bool))
+            self._mark_solved()
+        solved = self._solved()
+        self.solved_at[solved] = self.spent[solved]  # a plan is returned after the whole round
         while True:
             active = self._active()
             if not active.any():
@@ -362,6 +370,9 @@ class _BatchSearch:
                 plan = finish_plan(scene, record_plan(candidate, centre, env, self.planner.name, 0.0, {}),
                                    needle_radius=env.needle_radius, max_insertion=env.max_insertion)
                 if plan.reached_target:
+                    # the plan it replaces was validated for nothing: search time
+                    self.spent[job] += self.validation_s[job]
+                    self.validation_s[job] = time.perf_counter() - began
                     self.best[job], self.best_clearance[job] = plan, clearances[index]
                     self.solved_at[job] = self.spent[job]
                     if math.isnan(self.first_solution[job]):
@@ -546,7 +557,8 @@ class _BatchSearch:
                 "reached_leaves": int(self.leaves[job]), "rejected_leaves": int(self.rejected[job]),
                 "first_solution_time":
                 None if math.isnan(self.first_solution[job]) else float(self.first_solution[job]),
-                "fallback_used": False, **self.counts}
+                "fallback_used": False,
+                "rollout_path": rollout_path(env, self.actor, self.contexts), **self.counts}
         if planner.config_note:
             info["note"] = planner.config_note
         fallback = self.fallback[job]
