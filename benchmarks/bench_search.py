@@ -13,9 +13,15 @@ beside fastrrt measured in the same run (ratios).
     .venv/bin/python benchmarks/bench_search.py                          # sac-search vs fastrrt, results/full
     .venv/bin/python benchmarks/bench_search.py --planners sac-search ppo-search ddpg-search fastrrt
     .venv/bin/python benchmarks/bench_search.py --limit 10 --option sac-search.samples=8
+    .venv/bin/python benchmarks/bench_search.py --planners sac-search sac-sampled sac fastrrt --all-starts
+
+``--all-starts`` also plans every fixed-start problem of the run (680 in ``results/full``; the
+oracle screens most out) in one ``plan_problems`` call per learned planner and prints its wall
+time (set-up and screening included) and its timed part (the sum of ``computation_time``).
 
 Targets (issue 23): solved >= the best sampling planner's and >= 96 %; median time to first
-solution <= fastrrt's; clearance beyond 3 mm >= fastrrt's.
+solution <= fastrrt's and <= 2 ms; clearance beyond 3 mm >= fastrrt's; the 680 problems in one
+batched call in <= 1 s.
 """
 
 from __future__ import annotations
@@ -44,6 +50,26 @@ def open_problems(results: Path, limit: int | None) -> list[tuple[str, int, np.n
     return rows[:limit] if limit else rows
 
 
+def all_problems(results: Path) -> list[tuple[str, int, np.ndarray]]:
+    """(scene path, start index, start (3,) mm) of every fixed-start problem of the run (680 in results/full)."""
+    import pandas as pd
+
+    starts = pd.read_csv(results / "starts.csv")
+    return [(str(r.scene_path), int(r.start_index), np.array([r.x, r.y, r.z], dtype=float)) for r in starts.itertuples()]
+
+
+def batched_all(planner, scenes: dict, problems: list[tuple[str, int, np.ndarray]]) -> tuple[float, float, int, int]:
+    """One ``plan_problems`` call over every problem: (wall s of the whole call, its timed s
+    -- the sum of the plans' ``computation_time``, screening and set-up excluded --, solved,
+    screened out as ``no_plan``)."""
+    grouped = [(scenes[path], [start], None) for path, _, start in problems]
+    began = time.perf_counter()
+    plans = [p[0] for p in planner.plan_problems(grouped)]
+    wall = time.perf_counter() - began
+    return (wall, float(sum(p.computation_time for p in plans)), sum(p.reached_target for p in plans),
+            sum(p.status == "no_plan" for p in plans))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--results", type=Path, default=Path("results/full"))
@@ -51,6 +77,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--limit", type=int, default=None, help="the first N open problems")
     parser.add_argument("--seed", type=int, default=2023)
     parser.add_argument("--option", action="append", default=[], help="NAME.KEY=VALUE planner option")
+    parser.add_argument("--all-starts", action="store_true",
+                        help="also plan every fixed-start problem of the run (starts.csv) in one batched call per learned planner")
     args = parser.parse_args(argv)
 
     from needlesim.evaluation.metrics import MetricsConfig, beyond_entry_clearance, structure_clearances
@@ -58,7 +86,8 @@ def main(argv: list[str] | None = None) -> int:
     from needlesim.scene import Scene
 
     problems = open_problems(args.results, args.limit)
-    scenes = {path: Scene.load(path) for path in sorted({p[0] for p in problems})}
+    everything = all_problems(args.results) if args.all_starts else []
+    scenes = {path: Scene.load(path) for path in sorted({p[0] for p in problems + everything})}
     options: dict[str, dict] = {name: {"seed": args.seed} for name in args.planners}
     for text in args.option:
         name, _, rest = text.partition(".")
@@ -68,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
         except (ValueError, SyntaxError):
             options[name][key] = raw
     metrics = MetricsConfig()
-    print(f"{len(problems)} open problems of {args.results} on {len(scenes)} scenes")
+    print(f"{len(problems)} open problems of {args.results} on {len({p[0] for p in problems})} scenes")
     table = {}
     for name in args.planners:
         planner = make_planner(name, **options[name])
@@ -94,6 +123,11 @@ def main(argv: list[str] | None = None) -> int:
             plans = planner.plan_problems(grouped)
             batch_s = time.perf_counter() - began
             batch_solved = sum(p[0].reached_target for p in plans)
+        if everything and hasattr(planner, "plan_problems"):
+            wall, timed, all_solved, screened = batched_all(planner, scenes, everything)
+            print(f"{name}: all {len(everything)} fixed-start problems in one batched call: {wall:.3f} s wall "
+                  f"(set-up and oracle screening included), {timed:.3f} s timed, {all_solved} solved, "
+                  f"{screened} screened out", flush=True)
         table[name] = (solved, statistics.median(times), statistics.median(firsts) if firsts else float("nan"),
                        float(np.nanmean(clear)) if clear else float("nan"),
                        None if batch_s is None else (batch_s, batch_solved))

@@ -12,6 +12,7 @@ from needlesim.data import default_scene_path
 from needlesim.env import EnvConfig, NeedleSteeringEnv
 from needlesim.kinematics import INSERTION_QUATERNION, rotation_matrix
 from needlesim.planners import make_planner
+from needlesim.planners.policy import _torch_threads
 from needlesim.planners.rollout import NumpyActor, rollout, rollout_path
 from needlesim.planners.rollout_kernels import load_rollout_kernel
 from needlesim.scene import Scene
@@ -47,20 +48,22 @@ def _both(contexts, bank, config, actor, starts, explore=None, seed=3, **kwargs)
     out = []
     for compiled in (False, True):
         rng = np.random.default_rng(seed)
-        records, _ = rollout(contexts, np.zeros(len(starts), dtype=np.int64), starts, config, actor, bank,
-                             explore=explore, rng=rng, compiled=compiled, **kwargs)
+        with _torch_threads(1):  # the policy planners' BLAS threads (a 2-thread product sums in another order)
+            records, _ = rollout(contexts, np.zeros(len(starts), dtype=np.int64), starts, config, actor, bank,
+                                 explore=explore, rng=rng, compiled=compiled, **kwargs)
         out.append((records, rng.random()))
     (numpy_records, numpy_next), (compiled_records, compiled_next) = out
     assert compiled_next == numpy_next  # the generator is left where the numpy path leaves it
-    # Closed loop: the float32 actor's last-bit differences (BLAS on other row subsets, libm
-    # against numpy's vector functions) grow over the episode to ~1e-5; the terminations agree.
+    # The kernel multiplies the numpy path's row batches with BLAS: the episodes agree to
+    # ~1e-14 here. In closed loop a last-bit difference of the float32 actor (another BLAS
+    # build) would grow along the episode, hence the per-step check of _check_steps too.
     for a, b in zip(numpy_records, compiled_records):
         assert b["termination"] == a["termination"]
         assert len(b["rolls"]) == len(a["rolls"])
-        np.testing.assert_allclose(b["actions"], a["actions"], atol=1e-3)
-        np.testing.assert_allclose(b["rolls"], a["rolls"], atol=1e-3 * np.pi)
-        np.testing.assert_allclose(b["poses"], a["poses"], atol=1e-3)
-        np.testing.assert_allclose(b["clearances"], a["clearances"], atol=1e-3)
+        np.testing.assert_allclose(b["actions"], a["actions"], atol=1e-5)
+        np.testing.assert_allclose(b["rolls"], a["rolls"], atol=1e-5 * np.pi)
+        np.testing.assert_allclose(b["poses"], a["poses"], atol=1e-5)
+        np.testing.assert_allclose(b["clearances"], a["clearances"], atol=1e-5)
     deterministic = np.ones(len(starts), dtype=bool) if explore is None else ~np.asarray(explore)
     if "first_actions" not in kwargs:
         _check_steps(contexts, bank, config, actor, compiled_records, deterministic, kwargs)
@@ -173,3 +176,23 @@ def test_policy_planners_report_the_compiled_path(corridor: Scene) -> None:
     assert search.info["rollout_path"] == "compiled"
     first = search.info["first_solution_time"]
     assert first is None or first <= search.computation_time + 1e-12
+
+
+def test_planners_plan_the_same_compiled_or_in_numpy(corridor: Scene, monkeypatch: pytest.MonkeyPatch) -> None:
+    """<algo>, <algo>-sampled and <algo>-search return the same plans on either path."""
+    import needlesim.planners.rollout_kernels as kernels
+
+    starts = list(_corridor_starts(4))
+    names = {"sac": {}, "sac-sampled": {}, "sac-search": {"time_limit": 0.5, "fallback": "none"}}
+    compiled = {name: make_planner(name, oracle=False, **options).plan_many(corridor, starts)
+                for name, options in names.items()}
+    monkeypatch.setattr(kernels, "load_rollout_kernel", lambda: None)
+    for name, options in names.items():
+        for fast, slow in zip(compiled[name], make_planner(name, oracle=False, **options).plan_many(corridor, starts)):
+            assert fast.info["rollout_path"] == "compiled"
+            assert slow.info["rollout_path"] == "numpy (numba is not available)"
+            assert fast.status == slow.status and fast.reached_target == slow.reached_target
+            np.testing.assert_allclose(fast.poses, slow.poses, atol=1e-6)
+            if name == "sac-search" and fast.reached_target:
+                assert fast.info["first_solution_time"] <= fast.computation_time
+    assert any(p.reached_target for plans in compiled.values() for p in plans)

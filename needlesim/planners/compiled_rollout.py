@@ -62,20 +62,10 @@ class BankTables:
     scene: np.ndarray
 
 
-def _activation_name(function: Any) -> str | None:
-    """The :data:`~needlesim.planners.rollout_kernels.ACTIVATIONS` name of a numpy layer function."""
-    from needlesim.planners import rollout as numpy_rollout
-
-    known = {numpy_rollout._relu: "relu", np.tanh: "tanh", numpy_rollout._sigmoid: "sigmoid"}
-    return known.get(function)
-
-
-def actor_tables(actor: Any) -> ActorTables | str:
-    """The kernel's tables of a NumpyActor with one action, or why it has none (a string)."""
-    from needlesim.planners.rollout import NumpyActor
-
-    if not isinstance(actor, NumpyActor):
-        return f"the actor is a {type(actor).__name__}, not a NumpyActor"
+def actor_tables(actor: Any, activations: dict[Any, str]) -> ActorTables | str:
+    """The kernel's tables of a :class:`~needlesim.planners.rollout.NumpyActor` with one action
+    (``activations``: its layer functions -> :data:`~needlesim.planners.rollout_kernels.ACTIVATIONS`
+    names), or why it has none (a string)."""
     if actor.low.size != 1:
         return f"the actor has {actor.low.size} actions (the kernel handles 1)"
     pieces: list[np.ndarray] = []
@@ -97,7 +87,7 @@ def actor_tables(actor: Any) -> ActorTables | str:
                 rows.append([weight.shape[0], weight.shape[1], add(weight), -1 if bias is None else add(bias), 0])
                 count += 1
                 continue
-            name = _activation_name(value)
+            name = activations.get(value)
             if name is None:
                 return "the actor has an activation the kernel does not evaluate"
             if not rows or rows[-1][4] != 0 or count == 0:
@@ -163,7 +153,9 @@ def unsupported(config: Any, actor: Any, contexts: Sequence[Any]) -> str | None:
         return "execution noise, a tissue model or variable curvature"
     if any(c.inside_box is None for c in contexts):
         return "a scene whose affine is not axis-aligned"
-    tables = actor.kernel_tables if hasattr(type(actor), "kernel_tables") else actor_tables(actor)
+    if not hasattr(type(actor), "kernel_tables"):
+        return f"the actor is a {type(actor).__name__}, not a NumpyActor"
+    tables = actor.kernel_tables
     return tables if isinstance(tables, str) else None
 
 

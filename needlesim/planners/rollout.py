@@ -155,7 +155,7 @@ class NumpyActor:
         # lazy: the compiled rollout's driver is needed only when it runs
         from needlesim.planners.compiled_rollout import actor_tables
 
-        return actor_tables(self)
+        return actor_tables(self, {_relu: "relu", np.tanh: "tanh", _sigmoid: "sigmoid"})
 
     def _extractor(self, extractor: Any) -> None:
         if type(extractor).__name__ != "FlattenExtractor":

@@ -103,6 +103,10 @@ class SearchConfig(PolicyConfig):
             start alone with fastrrt's own seed (False: the fallback then repeats fastrrt's
             very search, so the search solves what fastrrt solves in the time left).
         anytime: keep branching after the first solution until the time limit.
+        deterministic_first: roll and validate the deterministic proposals before the sampled
+            ones (a problem the deterministic rollout solves has a first solution after one
+            needle's rollout; a plan it then loses to a clearer sampled one cost a validation,
+            which is timed). False: all proposals in one batch. The returned plans are the same.
     """
 
     time_limit: float = 1.0
@@ -118,6 +122,7 @@ class SearchConfig(PolicyConfig):
     fallback_time: str = "own"
     fallback_tree: bool = False
     anytime: bool = False
+    deterministic_first: bool = True
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -136,6 +141,9 @@ class SearchConfig(PolicyConfig):
             raise ValueError(f"SearchConfig.expansion_penalty must be a finite number >= 0, got {self.expansion_penalty!r}")
         if not (isinstance(self.policy_fraction, (int, float)) and 0 < self.policy_fraction <= 1):
             raise ValueError(f"SearchConfig.policy_fraction must be in (0, 1], got {self.policy_fraction!r}")
+        for name in ("fallback_tree", "anytime", "deterministic_first"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"SearchConfig.{name} must be True or False, got {getattr(self, name)!r}")
         if self.fallback not in SEARCH_FALLBACKS:
             raise ValueError(f"SearchConfig.fallback must be one of {SEARCH_FALLBACKS}, got {self.fallback!r}")
         if self.fallback_time not in FALLBACK_TIMES:
@@ -332,11 +340,14 @@ class _BatchSearch:
         # The proposal round in two batches: the deterministic rollouts first (an easy
         # problem's first solution costs one needle's rollout), then the sampled ones (no
         # random draw is spent on the deterministic ones, so they are the draws of one batch).
-        self.proposals = self._dive(self.roots, None, None)
-        self._mark_solved()
-        if k > 1:
-            self._dive(np.repeat(self.roots, k - 1), None, np.ones(n * (k - 1), dtype=bool))
+        if config.deterministic_first:
+            self.proposals = self._dive(self.roots, None, None)
             self._mark_solved()
+            if k > 1:
+                self._dive(np.repeat(self.roots, k - 1), None, np.ones(n * (k - 1), dtype=bool))
+        else:
+            self.proposals = self._dive(np.repeat(self.roots, k), None, np.tile(np.arange(k) > 0, n))[::k]
+        self._mark_solved()
         solved = self._solved()
         self.solved_at[solved] = self.spent[solved]  # a plan is returned after the whole round
         while True:
