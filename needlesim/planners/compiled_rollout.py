@@ -37,7 +37,7 @@ class ActorTables:
         table: (L, 5) int64 rows ``(in, out, weight offset, bias offset or -1, activation code)``:
             the trunk's layers, then the mean head, then the log-std head (where present).
         ints: the kernel's int parameters ``I_TRUNK``, ``I_MEAN``, ``I_LOG_STD``, ``I_SQUASH``,
-            ``I_STD_KIND``, ``I_WIDTH`` (the rest set per call).
+            ``I_STD_KIND`` (the rest set per call).
         log_std: (1,) PPO's state-independent log std (0 otherwise).
         low, high: (1,) the action box.
     """
@@ -117,10 +117,9 @@ def actor_tables(actor: Any, activations: dict[Any, str]) -> ActorTables | str:
             return "the actor's log-std head is not one linear layer"
         log_std_row = before
     kind = rk.STD_HEAD if log_std_row >= 0 else rk.STD_CONSTANT if actor._log_std is not None else rk.STD_FIXED
-    width = max([r[1] for r in rows] + [actor.observation_size])
     ints = np.zeros(rk.I_SIZE, dtype=np.int64)
-    ints[[rk.I_TRUNK, rk.I_MEAN, rk.I_LOG_STD, rk.I_SQUASH, rk.I_STD_KIND, rk.I_WIDTH]] = (
-        trunk, mean, log_std_row, int(actor.squash), kind, width)
+    ints[[rk.I_TRUNK, rk.I_MEAN, rk.I_LOG_STD, rk.I_SQUASH, rk.I_STD_KIND]] = (
+        trunk, mean, log_std_row, int(actor.squash), kind)
     log_std = np.zeros(1) if actor._log_std is None else np.asarray(actor._log_std, dtype=np.float64).reshape(-1)[:1]
     return ActorTables(np.concatenate(pieces) if pieces else np.zeros(1, np.float32),
                        np.array(rows, dtype=np.int64).reshape(-1, 5), ints, log_std,

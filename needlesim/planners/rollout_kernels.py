@@ -6,11 +6,12 @@ and with the arithmetic of the numpy path (:func:`needlesim.planners.rollout.rol
 
 * the ``"goal"`` observation of :func:`needlesim.env.observations.batch_observations` (tilted
   starts observed in their start frame), cast to float32 and clipped to the layout's bounds;
-* the actor's layers in float32 (linear layers accumulate in input order; numpy's BLAS sums in
-  another order, so actions agree to ~1e-6, tests/test_rollout_kernels.py), SAC's tanh squash
-  or the clip to the action box, and for a sampled needle the policy's Gaussian with the next
-  standard normal of a pre-drawn buffer (the numpy path draws the same values in the same
-  order: step by step, over the running sampled needles in index order);
+* the actor's layers in float32, each a BLAS product (numba's ``np.dot``) over the same row
+  batches as the numpy path's (the sampled needles' observations, then the others'), so with
+  one BLAS thread the actions agree to the last bits (tests/test_rollout_kernels.py); SAC's
+  tanh squash or the clip to the action box, and for a sampled needle the policy's Gaussian
+  with the next standard normal of a pre-drawn buffer (the numpy path draws the same values in
+  the same order: step by step, over the running sampled needles in index order);
 * the ``"increment"`` roll, :func:`needlesim.planners.kernels.step_one` (the kinematics), the
   exact arc-sphere target entry, the grid bound on the swept capsule (the ball around the
   chord's midpoint, else four balls along it: :meth:`NeedleBatch._collisions`' rule, on the
@@ -50,8 +51,8 @@ ACTIVATIONS = {"relu": 1, "tanh": 2, "sigmoid": 3}
 P_LENGTH, P_KAPPA, P_MAX_ANGLE, P_RADIUS, P_MAX_INS, P_PADDING, P_TEMPERATURE, P_NOISE_STD = range(8)
 P_SIZE = 8
 # Int parameters (indices of ``ip``).
-I_TRUNK, I_MEAN, I_LOG_STD, I_SQUASH, I_STD_KIND, I_LIMIT, I_FIRST, I_WIDTH = range(8)
-I_SIZE = 8
+I_TRUNK, I_MEAN, I_LOG_STD, I_SQUASH, I_STD_KIND, I_LIMIT, I_FIRST = range(7)
+I_SIZE = 7
 STD_HEAD, STD_CONSTANT, STD_FIXED = 0, 1, 2
 """Where a sampled action's std comes from: SAC's log-std head, PPO's log-std vector, DDPG's ``noise_std``."""
 # Int state (indices of ``state``).
