@@ -47,7 +47,7 @@ def _flag(values: pd.Series) -> pd.Series:
 
 def oracle_section(fixed: list[Path], cells: list[int]) -> pd.DataFrame:
     """Oracle verdicts of every problem (one column per cell size) and the cross-check."""
-    from needlesim.entry_search import direction_quaternion
+    from needlesim.entry.search import direction_quaternion
     from needlesim.kinematics import Pose
     from needlesim.reachability import solvability
 
@@ -160,8 +160,8 @@ def entry_section(entry: list[Path], fixed: list[Path]) -> None:
 
 def policy_section(name: str, scenes: int, candidates: int) -> None:
     """Time a policy's plans of ``candidates`` entries per scene: batch vs one at a time."""
-    from needlesim.entry import StartRegion
-    from needlesim.entry_search import candidate_poses
+    from needlesim.entry.region import StartRegion
+    from needlesim.entry.search import candidate_poses
     from needlesim.planners import make_planner
     from needlesim.planners.base import plan_candidates
 

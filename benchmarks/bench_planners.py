@@ -46,7 +46,7 @@ from typing import Any, Callable
 import numpy as np
 
 from needlesim.collision import check_step
-from needlesim.entry import sample_start_points
+from needlesim.entry.region import sample_start_points
 from needlesim.kinematics import INSERTION_QUATERNION, Pose, step
 from needlesim.planners import make_planner
 from needlesim.planners.base import resolve_start, target_problem

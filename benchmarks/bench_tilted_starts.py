@@ -2,7 +2,7 @@
 insertion-frame ones, same problems, same run.
 
 Problems: per test scene, the entry search's candidate poses with a ``--cone`` degree cone
-(``needlesim.entry_search.candidate_poses``, 64 candidates: ``ceil(64 / 2)`` positions, each
+(``needlesim.entry.search.candidate_poses``, 64 candidates: ``ceil(64 / 2)`` positions, each
 along inferior and tilted toward the target), kept when the oracle leaves them open for the
 policy's needle. Every policy plans each one deterministically (``PolicyPlanner.plan``, the
 environment rollout) twice:
@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     from needlesim.anatomy.cohort import cohort_scene_paths
-    from needlesim.entry_search import candidate_poses, oracle_verdicts, planner_model, resolve_region
+    from needlesim.entry.search import candidate_poses, oracle_verdicts, planner_model, resolve_region
     from needlesim.kinematics import INSERTION_QUATERNION
     from needlesim.planners import make_planner
     from needlesim.scene import Scene

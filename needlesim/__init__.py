@@ -9,7 +9,7 @@ libraries (FCL, MuJoCo, torch, OMPL) load only when the module that needs them i
 
 Layers (lower never imports higher; the order is written in docs/contracts.md and
 enforced by tests/test_layering.py): ``task`` -> ``kinematics`` -> ``scene``/``plan`` ->
-``collision``/``distance`` -> ``validation``/``render`` -> ``env`` -> ``policies`` ->
+``collision``/``distance`` -> ``validation``/``render`` -> ``env`` -> ``models`` ->
 ``planners`` -> ``evaluation`` -> ``training`` -> ``cli``.
 """
 

@@ -33,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from needlesim.anatomy.cohort import cohort_scene_paths
     from needlesim.atomic import atomic_write_text
-    from needlesim.entry_search import candidate_poses, oracle_verdicts, planner_model, resolve_region
+    from needlesim.entry.search import candidate_poses, oracle_verdicts, planner_model, resolve_region
     from needlesim.planners import make_planner
     from needlesim.scene import Scene
 

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from needlesim.entry import START_LANDMARK
+from needlesim.entry.region import START_LANDMARK
 from needlesim.scene import Scene
 
 DEFAULT_OUT = Path(__file__).resolve().parents[1] / "needlesim" / "data" / "scenes" / "default" / "default.npz"
@@ -60,7 +60,7 @@ def reaching_start(scene: Scene, seed: int, draws: int, min_offset: float) -> np
     Raises:
         RuntimeError: if none of the ``draws`` starts qualifies.
     """
-    from needlesim.entry import sample_start_points
+    from needlesim.entry.region import sample_start_points
     from needlesim.planners import make_planner
     from needlesim.reachability import cached_solvability
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from needlesim.entry import StartRegion, sample_start_points
+from needlesim.entry.region import StartRegion, sample_start_points
 from needlesim.labels import SAFE, TUMOR, VENTRICLE, VESSEL
 from needlesim.scene import Scene
 from needlesim.env.column_scenes import column_scene

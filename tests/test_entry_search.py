@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from needlesim.entry_search import (
+from needlesim.entry.search import (
     EntryObjective,
     EntrySearchConfig,
     candidate_poses,
@@ -330,7 +330,7 @@ def test_screening_once_makes_the_searchs_oracle_a_lookup(open_scene, monkeypatc
     """The entry protocol screens each scene's candidates before timing the search; the search
     must then reuse those verdicts (memoised on the scene) instead of judging them again."""
     import needlesim.reachability as reachability
-    from needlesim.entry_search import EntrySearchConfig, screen_candidates, search_entries
+    from needlesim.entry.search import EntrySearchConfig, screen_candidates, search_entries
     from needlesim.planners import make_planner
 
     config = EntrySearchConfig(region="26,44,22,26", candidates=4)

@@ -13,7 +13,7 @@ from needlesim.env import EnvConfig, NeedleSteeringEnv
 from needlesim.labels import STRUCTURES, TUMOR, VENTRICLE, VESSEL
 from needlesim.planners.export import load_slicer_points, plan_views
 from needlesim.scene import Scene
-from needlesim.slicer import SLICER_STL_HEADER, lps_from_ras, read_stl
+from needlesim.render.slicer import SLICER_STL_HEADER, lps_from_ras, read_stl
 
 SCHEMA = Path(__file__).parent / "data" / "slicer" / "markups-schema-v1.0.3.json"
 

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from needlesim.entry_search import direction_quaternion
+from needlesim.entry.search import direction_quaternion
 from needlesim.env import EnvConfig, NeedleSteeringEnv
 from needlesim.env.vector import NeedleBatch
 from needlesim.kinematics import INSERTION_QUATERNION, rotation_matrix

@@ -9,7 +9,7 @@ For each scene (``Scene.load``-able ``.npz``) :func:`scene_figures` measures
   (``needlesim.anatomy.segmentation.fastsurfer_brain_mask``: FastSurfer's ``mask.mgz`` recipe,
   dilate 5 / erode 4 / largest component), which is what FastSurfer users call the brain mask;
 * the clearance (mm, signed, to every obstacle; ``needlesim.distance`` grid method) of
-  start points drawn from the paper's start region (``needlesim.entry.StartRegion``);
+  start points drawn from the paper's start region (``needlesim.entry.region.StartRegion``);
 * the solid tumor volume (ml) and equivalent diameter (mm), and the fraction of its voxels
   inside the brain mask;
 * the fraction of the start region's surface columns that pass the necessary reachability
@@ -126,7 +126,7 @@ def scene_figures(path: str | Path, config: ReportConfig = ReportConfig()) -> Sc
     """Measure one prepared scene (see the module docstring)."""
     # lazy: loads FCL, trimesh, scipy; needed only when this runs
     from needlesim import distance
-    from needlesim.entry import StartRegion
+    from needlesim.entry.region import StartRegion
     from needlesim.scene import Scene
 
     scene = Scene.load(path)

@@ -416,7 +416,7 @@ def _screening_record(screening: Any) -> dict[str, Any]:
 def _run_entry(args: argparse.Namespace, out: Path, info: dict[str, Any], names: list[str]) -> int:
     """``--protocol entry``: run (unless --report-only) and report the entry-search protocol."""
     # lazy: keeps `needlesim --help` fast (loads FCL, trimesh, scipy, pandas)
-    from needlesim.entry_search import EntrySearchConfig, parse_region
+    from needlesim.entry.search import EntrySearchConfig, parse_region
     from needlesim.evaluation.entry_protocol import read_entry_rows, run_entry_protocol, write_entry_report
 
     config = EntrySearchConfig(region=parse_region(args.entry_region), cone_deg=float(args.entry_cone),

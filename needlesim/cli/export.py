@@ -1,4 +1,4 @@
-"""``needlesim export``: a prepared scene (and a plan) as files 3D Slicer opens (see needlesim.slicer)."""
+"""``needlesim export``: a prepared scene (and a plan) as files 3D Slicer opens (see needlesim.render.slicer)."""
 
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ def _export(args: argparse.Namespace) -> int:
     # lazy: keeps `needlesim --help` fast (loads FCL, trimesh, scipy)
     from needlesim.cli.plans import load_plans
     from needlesim.scene import Scene
-    from needlesim.slicer import export_scene
+    from needlesim.render.slicer import export_scene
 
     if args.out.exists() and not args.out.is_dir():
         raise ValueError(f"--out {args.out} exists and is not a folder")

@@ -58,7 +58,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="without --start: draw up to 200 start points and take the first that "
                         "can reach the target (most of the paper's region cannot: see docs/planners.md)")
     parser.add_argument("--entry", choices=("auto",), default=None,
-                        help="auto: search the entry region for the best entry (needlesim.entry_search) instead "
+                        help="auto: search the entry region for the best entry (needlesim.entry.search) instead "
                         "of planning from one start; the JSON records the chosen entry, the objective and how many "
                         "candidates were tried, reachable (oracle) and solved")
     parser.add_argument("--entry-region", default="paper", metavar="paper|tumor-side|x0,x1,y0,y1",
@@ -122,8 +122,8 @@ def _register_entry_map(subparsers: argparse._SubParsersAction) -> None:
 def _entry_map(args: argparse.Namespace) -> int:
 
     # lazy: keeps `needlesim --help` fast (loads FCL, trimesh, scipy)
-    from needlesim.entry_map import draw_entry_map, entry_map
-    from needlesim.entry_search import EntrySearchConfig, parse_region
+    from needlesim.entry.quality_map import draw_entry_map, entry_map
+    from needlesim.entry.search import EntrySearchConfig, parse_region
     from needlesim.planners import make_planner
     from needlesim.scene import Scene
 
@@ -274,14 +274,14 @@ def _plan(args: argparse.Namespace) -> int:
 
 
 def _entry_config(args: argparse.Namespace) -> Any:
-    """The :class:`~needlesim.entry_search.EntrySearchConfig` of ``--entry auto`` (None without it).
+    """The :class:`~needlesim.entry.search.EntrySearchConfig` of ``--entry auto`` (None without it).
 
     Raises:
         ValueError: for --entry options without --entry auto, a start option beside it, a
             bad region, a cone outside 0-90 degrees or K < 1.
     """
     # lazy: keeps `needlesim --help` fast (loads FCL, trimesh, scipy)
-    from needlesim.entry_search import EntrySearchConfig, parse_region
+    from needlesim.entry.search import EntrySearchConfig, parse_region
 
     if args.entry is None:
         given = [flag for flag, value, default in (("--entry-region", args.entry_region, "paper"),
@@ -301,7 +301,7 @@ def _search(scene: Any, planner: Any, target: Any, config: Any) -> tuple[Any, An
     or a no-plan at the first candidate, when none succeeded -- and the search result)."""
 
     # lazy: keeps `needlesim --help` fast (loads FCL, trimesh, scipy)
-    from needlesim.entry_search import search_entries
+    from needlesim.entry.search import search_entries
 
     search = search_entries(scene, planner, target, config)
     chosen = search.best or next((c for c in search.candidates if c.plan is not None), None)
@@ -323,7 +323,7 @@ def _draw_start(scene: Any, target: Any, seed: int, draws: int) -> Any:
     shipped default scene has one that reaches) or the first point drawn with ``seed``."""
 
     # lazy: keeps `needlesim --help` fast (loads FCL, trimesh, scipy)
-    from needlesim.entry import START_LANDMARK, open_start, sample_start_points
+    from needlesim.entry.region import START_LANDMARK, open_start, sample_start_points
 
     if draws > 1:
         try:

@@ -216,7 +216,7 @@ def _reachable_start(scene: Any, seed: int, candidates: int = 64) -> Any:
     (paper III-B4) that the solvability oracle does not prove unsolvable; the first draw if none."""
 
     # lazy: keeps `needlesim --help` fast (loads FCL, trimesh, scipy)
-    from needlesim.entry import sample_start_points, scene_start
+    from needlesim.entry.region import sample_start_points, scene_start
 
     try:
         return scene_start(scene, seed=seed, draws=candidates)

@@ -1,7 +1,7 @@
 """The Gymnasium environment of the paper's needle-steering task (III-B2..III-B4, IV-B).
 
 An episode draws a scene from the cohort and a start point from the start region
-(:mod:`needlesim.entry`), puts the tip there pointing inferior (world quaternion
+(:mod:`needlesim.entry.region`), puts the tip there pointing inferior (world quaternion
 ``INSERTION_QUATERNION``, reported as the paper's ``(0, 0, 0, 1)``), and then every step
 rolls the tip as the action says and inserts ``step_length`` mm along an arc of curvature
 ``kappa`` (:func:`needlesim.kinematics.step`). Obstacle contact is the exact swept check
@@ -24,7 +24,7 @@ import numpy as np
 from gymnasium import spaces
 
 from needlesim.collision import advance
-from needlesim.entry import StartRegion
+from needlesim.entry.region import StartRegion
 from needlesim.env.clearance import GridClearance, clearance_grids
 from needlesim.env.config import EnvConfig
 from needlesim.env.observations import ObservationBuilder, StartFrame, observation_layout

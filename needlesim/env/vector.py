@@ -31,7 +31,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 
 from needlesim.clearance_grid import GridBank
 from needlesim.collision import advance
-from needlesim.entry import StartRegion
+from needlesim.entry.region import StartRegion
 from needlesim.fcl_objects import CapsuleProbe, capsule_transform
 from needlesim.labels import LABEL_IDS
 from needlesim.env.config import EnvConfig

@@ -1,7 +1,7 @@
 """``needlesim evaluate --protocol entry``: every planner picks its own entry, per scene.
 
 Per test scene each planner gets the scene, the target and the entry region and returns
-its best plan (:func:`needlesim.entry_search.search_entries`). One row per (planner, scene)
+its best plan (:func:`needlesim.entry.search.search_entries`). One row per (planner, scene)
 lands in ``entry.csv`` (rewritten atomically after every row; a re-run skips the rows
 already there, except errors). The report, ``entry_report.md`` with ``entry_success.csv``
 and ``entry_tables.md``, gives:
@@ -45,7 +45,7 @@ def entry_row(planner_name: str, scene_id: str, scene: Any, planner: Any, config
     planner and measure the chosen plan (one ``entry.csv`` row). Never raises for a failing
     planner: the row then has status ``"error"``."""
     # lazy: loads FCL, trimesh, scipy; needed only when this runs
-    from needlesim.entry_search import screen_candidates, search_entries
+    from needlesim.entry.search import screen_candidates, search_entries
     from needlesim.evaluation.metrics import plan_metrics
 
     row: dict[str, Any] = {c: math.nan for c in ENTRY_COLUMNS}
@@ -170,7 +170,7 @@ def write_entry_report(frame: pd.DataFrame, out_dir: str | Path, *, provenance: 
     lines = ["# needlesim entry-search protocol", ""]
     lines += [f"- {line}" for line in provenance]
     lines += [f"- {frame['scene_id'].nunique()} scene(s), planners {', '.join(order)}; each planner searches the "
-              "entry region of every scene and returns its best plan (`needlesim.entry_search`); "
+              "entry region of every scene and returns its best plan (`needlesim.entry.search`); "
               f"{errors} error row(s)", "",
               "## Success per scene", "",
               "`open_scenes`: scenes where the solvability oracle leaves at least one candidate entry open for "

@@ -31,7 +31,7 @@ import numpy as np
 import pandas as pd
 
 from needlesim.atomic import atomic_write_text
-from needlesim.entry import StartRegion
+from needlesim.entry.region import StartRegion
 from needlesim.evaluation.oracle import ORACLE_COLUMNS, read_columns, read_verdicts
 from needlesim.evaluation.problems import (
     STARTS_COLUMNS, Problem, problems_from_starts, read_starts, scene_digest, scene_id_of, scene_rng, write_starts,

@@ -1,7 +1,7 @@
 """The benchmark's problems: scenes and the same start points for every planner.
 
 Start points are drawn once per scene from the paper's start region
-(``needlesim.entry.sample_start_points``) with a generator seeded by the run seed and the
+(``needlesim.entry.region.sample_start_points``) with a generator seeded by the run seed and the
 scene's id, so adding or removing scenes never changes the starts of the others. They are
 saved as ``starts.csv``; a later run in the same folder reads them back instead of drawing.
 """
@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 
 from needlesim.atomic import atomic_write_text
-from needlesim.entry import sample_start_points
+from needlesim.entry.region import sample_start_points
 from needlesim.scene import Scene
 
 STARTS_COLUMNS = ["scene_id", "scene_path", "start_index", "x", "y", "z", "seed", "side", "scene_hash"]

@@ -1,7 +1,7 @@
 """End-of-run held-out evaluation: trained policy vs a random policy on the same test starts.
 
 Each episode is pinned with ``reset(options={"scene": i, "start": xyz})`` on start points drawn
-by ``needlesim.entry.sample_start_points`` with a fixed evaluation seed, so every algorithm, every
+by ``needlesim.entry.region.sample_start_points`` with a fixed evaluation seed, so every algorithm, every
 run and the random baseline are scored on exactly the same trajectories' starts.
 """
 

@@ -2,7 +2,7 @@
 
 :func:`entry_map` judges a regular grid of entry columns over the region with the
 solvability oracle (for the planner's needle), runs the planner's entry search
-(:func:`needlesim.entry_search.search_entries`) and :func:`draw_entry_map` draws, over the
+(:func:`needlesim.entry.search.search_entries`) and :func:`draw_entry_map` draws, over the
 brain-surface height map in the scene's x-y plane (RAS: x left-right, y posterior-anterior):
 
 - grey dots: entries the oracle proves cannot reach the target; light blue dots: entries it
@@ -24,10 +24,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from needlesim.entry import StartRegion
-from needlesim.entry_search import EntrySearchConfig, EntrySearchResult, oracle_verdicts, planner_model, resolve_region
+from needlesim.entry.region import StartRegion
+from needlesim.entry.search import EntrySearchConfig, EntrySearchResult, oracle_verdicts, planner_model, resolve_region
 from needlesim.atomic import atomic_write_bytes
-from needlesim.entry_search import check_target, search_entries
+from needlesim.entry.search import check_target, search_entries
 from needlesim.kinematics import INSERTION_QUATERNION, Pose
 from needlesim.labels import TUMOR
 from needlesim.reachability import reachable_mask

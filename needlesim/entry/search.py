@@ -7,15 +7,15 @@ the solvability oracle (:func:`needlesim.reachability.solvability`) proves unsol
 plans the rest in one batch (:func:`needlesim.planners.base.plan_candidates`), measures
 every validated plan with :class:`EntryObjective` and returns the candidates ranked::
 
-    from needlesim.entry_search import EntrySearchConfig, search_entries
+    from needlesim.entry.search import EntrySearchConfig, search_entries
     result = search_entries(scene, make_planner("rrt", seed=0), config=EntrySearchConfig(candidates=32))
     result.best.pose, result.best.plan, result.best.objective
 
 Regions: ``"paper"`` (both of the paper's 35 x 100 mm rectangles beside the midline,
-:class:`needlesim.entry.StartRegion`), ``"tumor-side"`` (the rectangle on the tumor's side),
+:class:`needlesim.entry.region.StartRegion`), ``"tumor-side"`` (the rectangle on the tumor's side),
 ``(x0, x1, y0, y1)`` or the string ``"x0,x1,y0,y1"`` (a rectangle in mm over the brain
 surface), a boolean (X, Y) column mask or (X, Y, Z) surface mask, or a ready
-:class:`~needlesim.entry.StartRegion`.
+:class:`~needlesim.entry.region.StartRegion`.
 
 Cone: the axis is the paper's insertion direction (inferior, scene -z: the inward normal of
 the top of the head the paper's region is drawn on). ``cone_deg = 0`` (default) inserts
@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
-from needlesim.entry import StartRegion, surface_source
+from needlesim.entry.region import StartRegion, surface_source
 from needlesim.kinematics import DEFAULT_KAPPA, DEFAULT_STEP_LENGTH, INSERTION_QUATERNION, Pose, tip_direction
 from needlesim.plan import Plan
 from needlesim.reachability import Solvability, solvability
@@ -163,7 +163,7 @@ class EntrySearchConfig:
 
     Attributes:
         region: ``"paper"``, ``"tumor-side"``, ``(x0, x1, y0, y1)`` mm, ``"x0,x1,y0,y1"``,
-            a boolean column/surface mask, or a :class:`~needlesim.entry.StartRegion`.
+            a boolean column/surface mask, or a :class:`~needlesim.entry.region.StartRegion`.
         cone_deg: half-angle of the cone of insertion directions around the inferior axis,
             degrees in [0, 90] (0: the paper's fixed insertion direction).
         candidates: number of candidate entries K (>= 1).
@@ -261,7 +261,7 @@ def parse_region(text: str) -> str | tuple[float, float, float, float]:
 
 
 def resolve_region(scene: "Scene", region: Any) -> StartRegion:
-    """The :class:`~needlesim.entry.StartRegion` of ``region`` (see the module docstring).
+    """The :class:`~needlesim.entry.region.StartRegion` of ``region`` (see the module docstring).
 
     Raises:
         ValueError: for an unknown region, or one that is empty or off the brain surface
@@ -397,7 +397,7 @@ class EntrySearchResult:
         region: the region searched (description).
         cone_deg: the cone half-angle, degrees.
         objective: the objective used.
-        surface_note: how the brain surface was taken (:func:`needlesim.entry.surface_source`).
+        surface_note: how the brain surface was taken (:func:`needlesim.entry.region.surface_source`).
         search_time_s: wall time of the whole search (oracle, planning, objective), s.
         oracle_time_s, planning_time_s, objective_time_s: its parts, s.
     """
