@@ -191,3 +191,34 @@ def test_the_layer_check_sees_function_level_and_upward_imports(tmp_path):
     layers = read_layers()
     assert layer_of("needlesim.planners.base", layers) > layer_of("needlesim.kinematics", layers)
     assert layer_of("needlesim.cli.plan", layers) == len(layers) - 1
+
+
+def read_layout_table() -> dict[str, str]:
+    """docs/contracts.md's package-layout table: root-level module name -> its "where" cell."""
+    text = (ROOT / "docs" / "contracts.md").read_text(encoding="utf-8")
+    match = re.search(r"## Package layout[^\n]*\n(.*?)\n## ", text, re.S)
+    assert match, "docs/contracts.md has no '## Package layout' section"
+    where: dict[str, str] = {}
+    for line in match.group(1).splitlines():
+        cells = [cell.strip() for cell in line.strip().strip("|").split("|")]
+        if len(cells) < 3 or not cells[0].startswith("`"):
+            continue
+        for name in re.findall(r"`([a-z_]+)`", cells[0]):
+            where[name] = cells[2]
+    return where
+
+
+def test_the_layout_table_names_every_root_module():
+    """The root holds what the table says it holds: every root module has a row saying
+    "root", and every row saying "root" names a module that exists at the root."""
+    table = read_layout_table()
+    root = {path.stem for path in (ROOT / "needlesim").glob("*.py")} - {"__init__", "__main__"}
+    kept = {name for name, where in table.items() if where.startswith("root")}
+    assert root - kept == set(), f"root modules without a 'root' row in docs/contracts.md's layout table: {sorted(root - kept)}"
+    assert kept - root == set(), f"layout table rows saying 'root' for modules not at the root: {sorted(kept - root)}"
+    moved = {name: where for name, where in table.items() if not where.startswith("root")}
+    for name, where in moved.items():
+        target = re.search(r"`(needlesim[\w./]*)`", where)
+        assert target, f"layout table row {name!r}: 'where' names no module ({where!r})"
+        path = ROOT / target.group(1).strip("/").replace(".", "/")
+        assert path.with_suffix(".py").is_file() or (path / "__init__.py").is_file(), f"{name} -> {target.group(1)}: no such module"
