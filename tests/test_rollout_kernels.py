@@ -186,7 +186,14 @@ def test_planners_plan_the_same_compiled_or_in_numpy(corridor: Scene, monkeypatc
     names = {"sac": {}, "sac-sampled": {}, "sac-search": {"time_limit": 0.5, "fallback": "none"}}
     compiled = {name: make_planner(name, oracle=False, **options).plan_many(corridor, starts)
                 for name, options in names.items()}
+    single = [make_planner("sac", oracle=False).plan(corridor, start) for start in starts]
     monkeypatch.setattr(kernels, "load_rollout_kernel", lambda: None)
+    environment = make_planner("sac", oracle=False)
+    for fast, start in zip(single, starts):  # plan(): the compiled batch against the env with SB3's predict
+        slow = environment.plan(corridor, start)
+        assert fast.info["rollout_path"] == "compiled" and "rollout_path" not in slow.info
+        assert fast.status == slow.status and len(fast.rolls) == len(slow.rolls)
+        np.testing.assert_allclose(fast.poses, slow.poses, atol=1e-5)
     for name, options in names.items():
         for fast, slow in zip(compiled[name], make_planner(name, oracle=False, **options).plan_many(corridor, starts)):
             assert fast.info["rollout_path"] == "compiled"

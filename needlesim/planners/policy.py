@@ -304,8 +304,9 @@ class PolicyPlanner:
     def _compiled(self, scene: "Scene", target: Any) -> bool:
         """Whether the rollout on ``scene`` runs on the compiled kernel (then :meth:`plan`
         takes the batched path: the same rollout as the environment's to float rounding, at a
-        fraction of the cost); a HER model never does. Builds the scene's context (set-up)."""
-        if self.her:
+        fraction of the cost); a HER model or ``deterministic=False`` (SB3's own sampling)
+        never does. Builds the scene's context (set-up)."""
+        if self.her or not self.config.deterministic:
             return False
         try:
             centre = resolve_target(scene, target)
