@@ -191,7 +191,8 @@ def test_planners_plan_the_same_compiled_or_in_numpy(corridor: Scene, monkeypatc
     environment = make_planner("sac", oracle=False)
     for fast, start in zip(single, starts):  # plan(): the compiled batch against the env with SB3's predict
         slow = environment.plan(corridor, start)
-        assert fast.info["rollout_path"] == "compiled" and "rollout_path" not in slow.info
+        assert fast.info["rollout_path"] == "compiled"
+        assert slow.info["rollout_path"] == "environment (not compiled: numba is not available)"
         assert fast.status == slow.status and len(fast.rolls) == len(slow.rolls)
         np.testing.assert_allclose(fast.poses, slow.poses, atol=1e-5)
     for name, options in names.items():

@@ -259,7 +259,8 @@ class PolicyPlanner:
         """Roll the policy out from ``start`` (a position: the episode starts in the
         insertion frame; or a :class:`~needlesim.kinematics.Pose`, possibly tilted) toward
         ``target`` (default: the scene's target)."""
-        if self.config.samples > 1 or self._compiled(scene, target):  # the batched (compiled) rollout
+        path = "batched" if self.config.samples > 1 else self._plan_path(scene, target)
+        if path in ("batched", "compiled"):  # the batched (compiled where it can be) rollout
             return self.plan_problems([(scene, [start], target)])[0][0]
         config = self.env_config
         pose = resolve_start(start)
@@ -288,7 +289,8 @@ class PolicyPlanner:
         plan = env.unwrapped.trajectory_plan(planner=self.name)
         info = dict(plan.info)
         info.update({"model_path": str(self.model_path), "deterministic": self.config.deterministic,
-                     "her": self.her, "observation": config.observation, "action_mode": config.action_mode})
+                     "her": self.her, "observation": config.observation, "action_mode": config.action_mode,
+                     "rollout_path": f"environment (not compiled: {path})"})
         if self.config_note:
             info["note"] = self.config_note
         plan = Plan(
@@ -301,19 +303,22 @@ class PolicyPlanner:
                            status=None if plan.reached_target else plan.status)
 
 
-    def _compiled(self, scene: "Scene", target: Any) -> bool:
-        """Whether the rollout on ``scene`` runs on the compiled kernel (then :meth:`plan`
-        takes the batched path: the same rollout as the environment's to float rounding, at a
-        fraction of the cost); a HER model or ``deterministic=False`` (SB3's own sampling)
-        never does. Builds the scene's context (set-up)."""
-        if self.her or not self.config.deterministic:
-            return False
+    def _plan_path(self, scene: "Scene", target: Any) -> str:
+        """``"compiled"`` when the rollout on ``scene`` runs on the compiled kernel (then
+        :meth:`plan` takes the batched path: the same rollout as the environment's to float
+        rounding, at a fraction of the cost), else why not (a HER model, ``deterministic=False``:
+        SB3's own sampling, or :func:`rollout_path`'s reason). Builds the scene's context (set-up)."""
+        if self.her:
+            return "a HER model"
+        if not self.config.deterministic:
+            return "deterministic=False"
         try:
             centre = resolve_target(scene, target)
         except ValueError:
-            return False  # plan() reports the bad target
+            return "no target"  # plan() reports it
         context = self._batch_context(scene, centre)
-        return rollout_path(self.env_config, self._actor, [context]) == "compiled"
+        path = rollout_path(self.env_config, self._actor, [context])
+        return path if path == "compiled" else path.removeprefix("numpy (").removesuffix(")")
 
     # ------------------------------------------------------------------ batched planning
     def _batch_context(self, scene: "Scene", centre: np.ndarray) -> Any:
