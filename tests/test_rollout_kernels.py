@@ -43,13 +43,14 @@ def _setup(planner, scene: Scene):
     return [context], planner._bank([context])
 
 
-def _both(contexts, bank, config, actor, starts, explore=None, seed=3, **kwargs):
+def _both(contexts, bank, config, actor, starts, explore=None, seed=3, scene_of=None, **kwargs):
     """(numpy records, compiled records) of the same rollout, and the generator's next draw after each."""
     out = []
     for compiled in (False, True):
         rng = np.random.default_rng(seed)
         with _torch_threads(1):  # the policy planners' BLAS threads (a 2-thread product sums in another order)
-            records, _ = rollout(contexts, np.zeros(len(starts), dtype=np.int64), starts, config, actor, bank,
+            owners = np.zeros(len(starts), dtype=np.int64) if scene_of is None else scene_of
+            records, _ = rollout(contexts, owners, starts, config, actor, bank,
                                  explore=explore, rng=rng, compiled=compiled, **kwargs)
         out.append((records, rng.random()))
     (numpy_records, numpy_next), (compiled_records, compiled_next) = out
@@ -65,7 +66,7 @@ def _both(contexts, bank, config, actor, starts, explore=None, seed=3, **kwargs)
         np.testing.assert_allclose(b["poses"], a["poses"], atol=1e-5)
         np.testing.assert_allclose(b["clearances"], a["clearances"], atol=1e-5)
     deterministic = np.ones(len(starts), dtype=bool) if explore is None else ~np.asarray(explore)
-    if "first_actions" not in kwargs:
+    if "first_actions" not in kwargs and scene_of is None:
         _check_steps(contexts, bank, config, actor, compiled_records, deterministic, kwargs)
     return numpy_records, compiled_records
 
@@ -115,6 +116,19 @@ def test_rollouts_match_on_the_default_scene(sac, default_scene: Scene) -> None:
     starts = env.sample_starts(0, np.random.default_rng(2), 12)
     records, _ = _both(contexts, bank, sac.env_config, sac._actor, starts, np.arange(12) >= 6)
     assert sum(len(r["rolls"]) for r in records) > 12  # several steps per episode
+
+
+def test_needles_on_several_scenes_match(sac, corridor: Scene, default_scene: Scene) -> None:
+    """One batch over two scenes (a multi-scene grid bank: one shared buffer of grids)."""
+    first, _ = _setup(sac, corridor)
+    second, _ = _setup(sac, default_scene)
+    contexts = first + second
+    env = NeedleSteeringEnv(scenes=[default_scene], config=dataclasses.replace(sac.env_config, start_filter="any"))
+    starts = np.concatenate([_corridor_starts(6), env.sample_starts(0, np.random.default_rng(4), 6)])
+    owners = np.repeat([0, 1], 6)
+    records, _ = _both(contexts, sac._bank(contexts), sac.env_config, sac._actor, starts, np.arange(12) % 2 == 1,
+                       scene_of=owners)
+    assert all(len(r["rolls"]) >= 1 for r in records)
 
 
 def test_tilted_starts_and_continued_episodes_match(sac, corridor: Scene) -> None:
