@@ -194,7 +194,7 @@ def compiled_rollout(kernel: Any, tables: ActorTables, grids: BankTables, contex
         noise = rng.standard_normal(draws)  # type: ignore[union-attr]
     else:
         noise = np.zeros(1)
-    first = np.zeros(m) if first_actions is None else np.asarray(first_actions, dtype=np.float64).reshape(m)
+    first = np.zeros(m) if first_actions is None else np.array(first_actions, dtype=np.float64).reshape(m)
     fp = np.zeros(rk.P_SIZE)
     fp[[rk.P_LENGTH, rk.P_KAPPA, rk.P_MAX_ANGLE, rk.P_RADIUS, rk.P_MAX_INS, rk.P_PADDING, rk.P_TEMPERATURE,
         rk.P_NOISE_STD]] = (config.step_length, config.kappa, config.max_angle, config.target_radius,
@@ -219,7 +219,8 @@ def compiled_rollout(kernel: Any, tables: ActorTables, grids: BankTables, contex
     min_clearance = np.full(m, np.inf)
     term = np.zeros(m, dtype=np.int64)
     padding = float(fp[rk.P_PADDING])
-    arguments = (ks, fp, ip, np.asarray(scene_of, dtype=np.int64), np.asarray(sampled, dtype=np.bool_), tilted, rot,
+    # every array C-contiguous and writable (but a multi-scene bank's grids): the types the kernel was warmed with
+    arguments = (ks, fp, ip, np.array(scene_of, dtype=np.int64), np.array(sampled, dtype=np.bool_), tilted, rot,
                  start_pos, conj, first, pos, quat, bevel, depth, term, targets, centres, halves, boxes,
                  grids.flat, grids.floats, grids.ints, grids.scene, tables.weights, tables.table, tables.log_std,
                  low, high, tables.low, tables.high, noise, n_pos, n_quat, n_roll, n_bevel, n_clip, n_entry, n_clear,

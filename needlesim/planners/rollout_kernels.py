@@ -403,17 +403,60 @@ _KERNELS = ("step_one", "bank_point", "ball_clear", "sphere_entry", "dense", "ac
             "goal_observation", "policy_step")
 
 
+def _warm(kernel: Callable[..., int]) -> None:
+    """Run the kernel on a one-needle, two-step problem with the argument types the driver
+    passes (a one-scene bank's writable grid buffer and a multi-scene bank's read-only one),
+    so it is compiled, or loaded from numba's cache, before any timed rollout."""
+    rng = np.random.default_rng(0)
+    layers = [(11, 4, 1), (4, 1, 0), (4, 1, 0)]  # trunk, mean head, log-std head: (in, out, activation)
+    pieces, rows, offset = [], [], 0
+    for n_in, n_out, act in layers:
+        pieces += [rng.standard_normal(n_in * n_out).astype(np.float32), np.zeros(n_out, np.float32)]
+        rows.append([n_in, n_out, offset, offset + n_in * n_out, act])
+        offset += n_in * n_out + n_out
+    ip = np.array([1, 1, 2, 1, STD_HEAD, 2, 0], dtype=np.int64)
+    fp = np.array([5.0, 0.01, np.pi, 5.0, 150.0, 0.03, 1.0, 0.1])
+    scene = np.zeros((1, 26))
+    scene[0, [0, 4, 8]] = 1.0
+    scene[0, [12, 16, 20]] = 1.0
+    scene[0, 21:26] = (1.4, 1.7, 0.9, 1.0, 1.3)
+    floats = np.zeros((1, 1, 16))
+    floats[0, 0, 3:6], floats[0, 0, 6:9], floats[0, 0, 9:12], floats[0, 0, 12:15], floats[0, 0, 15] = 1, 0, -9, -8, 1
+    ints = np.array([[[0, 4, 2, 0, 1, 2, 3, 4, 5, 6, 7]]], dtype=np.int64)
+    for writable in (True, False):
+        flat = np.full(8, 30000, dtype=np.int16)
+        flat.setflags(write=writable)
+        m, limit = 1, 2
+        pos, quat = np.array([[0.0, 0.0, 100.0]]), np.array([[1.0, 0.0, 0.0, 0.0]])
+        arguments = (np.zeros(S_SIZE, np.int64), fp, ip, np.zeros(m, np.int64), np.ones(m, np.bool_),
+                     np.zeros(m, np.bool_), np.zeros((m, 3, 3)), pos.copy(), np.array([[-1.0, 0.0, 0.0, 0.0]]),
+                     np.zeros(m), pos, quat, np.zeros(m), np.zeros(m), np.zeros(m, np.int64),
+                     np.array([[0.0, 0.0, 0.0]]), np.zeros((1, 3)), np.full((1, 3), 200.0),
+                     np.array([[-500.0, -500.0, -500.0, 500.0, 500.0, 500.0]]), flat, floats, ints, scene,
+                     np.concatenate(pieces), np.array(rows, dtype=np.int64), np.zeros(1),
+                     np.full(11, -3.0, np.float32), np.full(11, 3.0, np.float32), np.full(1, -1.0), np.ones(1),
+                     rng.standard_normal(m * limit), np.zeros((m, 3)), np.zeros((m, 4)), np.zeros(m), np.zeros(m),
+                     np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(m, np.bool_), np.zeros(m, np.bool_),
+                     np.full(m, np.inf), np.zeros(m, np.int64), np.zeros((limit + 1, m, 7)), np.zeros((limit, m)),
+                     np.zeros((limit, m)), np.zeros((limit, m)), np.zeros((limit, m)), np.zeros(m, np.int64),
+                     np.full(m, np.inf))
+        while kernel(*arguments) == NEED_EXACT:  # a step the toy grid cannot clear: call it free
+            pass
+
+
 @functools.lru_cache(maxsize=None)
 def load_rollout_kernel() -> Callable[..., int] | None:
     """The compiled :func:`policy_step`, or None (with a RuntimeWarning, once per process) when
-    numba is not installed, ``NEEDLESIM_NO_NUMBA`` is set or the kernel fails to build; the
-    rollout then uses its numpy path."""
+    numba is not installed, ``NEEDLESIM_NO_NUMBA`` is set or the kernel fails to build or to
+    run on its warm-up problem; the rollout then uses its numpy path."""
     if os.environ.get("NEEDLESIM_NO_NUMBA"):
         return None
     try:
         namespace: dict[str, Any] = dict(globals())
         namespace["step_one"] = step_one
-        return compile_module(namespace, _KERNELS)["policy_step"]
+        kernel = compile_module(namespace, _KERNELS)["policy_step"]
+        _warm(kernel)
+        return kernel
     except Exception as error:  # noqa: BLE001 -- any build failure means "use numpy"
         extra = missing_extra_message(error, "this")  # names the 'fast' extra
         warnings.warn(f"needlesim: compiled policy rollout unavailable ({extra or f'{type(error).__name__}: {error}'}); "
