@@ -14,6 +14,7 @@ beside fastrrt measured in the same run (ratios).
     .venv/bin/python benchmarks/bench_search.py --planners sac-search ppo-search ddpg-search fastrrt
     .venv/bin/python benchmarks/bench_search.py --limit 10 --option sac-search.samples=8
     .venv/bin/python benchmarks/bench_search.py --planners sac-search sac-sampled sac fastrrt --all-starts
+    .venv/bin/python benchmarks/bench_search.py --planners sac sac-sampled sac-search --check-numpy
 
 ``--all-starts`` also plans every fixed-start problem of the run (680 in ``results/full``; the
 oracle screens most out) in one ``plan_problems`` call per learned planner and prints its wall
@@ -70,6 +71,26 @@ def batched_all(planner, scenes: dict, problems: list[tuple[str, int, np.ndarray
             sum(p.status == "no_plan" for p in plans))
 
 
+def compare_with_numpy(name: str, options: dict, scenes: dict, problems: list, plans: list) -> str:
+    """Plan ``problems`` again with the compiled rollout disabled (the numpy ``NeedleBatch`` path,
+    or the environment for a one-start ``plan``); the same statuses and the largest pose difference."""
+    import needlesim.planners.rollout_kernels as kernels
+    from needlesim.planners import make_planner
+
+    loader = kernels.load_rollout_kernel
+    kernels.load_rollout_kernel = lambda: None  # every rollout_path() then says numpy / environment
+    try:
+        planner = make_planner(name, **options)
+        slow = [planner.plan(scenes[path], start) for path, _, start in problems]
+    finally:
+        kernels.load_rollout_kernel = loader
+    same = sum(a.status == b.status for a, b in zip(plans, slow))
+    gap = max(float(np.abs(a.poses - b.poses).max()) if a.poses.shape == b.poses.shape else float("inf")
+              for a, b in zip(plans, slow))
+    return (f"{name}: compiled against {slow[0].info.get('rollout_path')}: the same status on {same}/{len(plans)}, "
+            f"largest pose difference {gap:.2g} mm")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--results", type=Path, default=Path("results/full"))
@@ -77,6 +98,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--limit", type=int, default=None, help="the first N open problems")
     parser.add_argument("--seed", type=int, default=2023)
     parser.add_argument("--option", action="append", default=[], help="NAME.KEY=VALUE planner option")
+    parser.add_argument("--check-numpy", action="store_true",
+                        help="re-plan the open problems with the compiled rollout disabled and compare the plans")
     parser.add_argument("--all-starts", action="store_true",
                         help="also plan every fixed-start problem of the run (starts.csv) in one batched call per learned planner")
     args = parser.parse_args(argv)
@@ -103,12 +126,14 @@ def main(argv: list[str] | None = None) -> int:
         planner = make_planner(name, **options[name])
         warm = set()
         solved, times, firsts, clear = 0, [], [], []
+        single_plans = []
         for path, _, start in problems:
             scene = scenes[path]
             if path not in warm:  # per-scene set-up (grids, FCL trees, model), untimed
                 planner.plan(scene, start)
                 warm.add(path)
             plan = planner.plan(scene, start)
+            single_plans.append(plan)
             times.append(plan.computation_time)
             if plan.reached_target:
                 solved += 1
@@ -123,6 +148,8 @@ def main(argv: list[str] | None = None) -> int:
             plans = planner.plan_problems(grouped)
             batch_s = time.perf_counter() - began
             batch_solved = sum(p[0].reached_target for p in plans)
+        if args.check_numpy and hasattr(planner, "plan_problems"):
+            print(compare_with_numpy(name, options[name], scenes, problems, single_plans), flush=True)
         if everything and hasattr(planner, "plan_problems"):
             wall, timed, all_solved, screened = batched_all(planner, scenes, everything)
             print(f"{name}: all {len(everything)} fixed-start problems in one batched call: {wall:.3f} s wall "
