@@ -29,8 +29,8 @@ $(VENV)/.installed: pyproject.toml
 
 venv: $(VENV)/.installed
 
-# The main job: build (and cache) the default synthetic cohort, train SAC with the paper's
-# hyperparameters (~10 min on 2 cores), evaluate it on held-out scenes beside a random policy.
+# The main job: build (and cache) the default synthetic cohort, train SAC (sac_fast.yaml: the paper's
+# networks, faster run settings; 100k steps), evaluate it on held-out scenes beside a random policy.
 demo: venv
 	$(PY) -m training.sac
 

@@ -47,7 +47,7 @@ def build_parser(algo: str) -> argparse.ArgumentParser:
         parents=[common_options()],
     )
     p.add_argument("--timesteps", type=int, default=None,
-                   help="total environment steps to train (default: n_timesteps of the config, sized for ~10 min on 2 cores)")
+                   help="total environment steps to train (default: n_timesteps of the config)")
     p.add_argument("--split", default="train", choices=("train", "test"),
                    help="cohort split to train on (needlesim.anatomy.cohort; default %(default)s); ignored with --scenes")
     p.add_argument("--train-limit", type=int, default=None, help="use only the first N training scenes")
