@@ -37,8 +37,9 @@ def build_parser(algo: str) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog=f"python -m training.{algo}",
         description=(
-            f"Train {name} (stable-baselines3) on the needle-steering environment with the FNPG-NH "
-            f"paper's hyperparameters ({default_config_path(algo).relative_to(Path(__file__).resolve().parent.parent)}), "
+            f"Train {name} (stable-baselines3) on the needle-steering environment with the config "
+            f"{default_config_path(algo).relative_to(Path(__file__).resolve().parent.parent)} "
+            "(--config paper: the FNPG-NH paper's hyperparameters), "
             "then evaluate it on held-out test scenes beside a random policy. "
             "Ctrl-C saves a checkpoint; --resume continues it."
         ),
@@ -46,7 +47,7 @@ def build_parser(algo: str) -> argparse.ArgumentParser:
         parents=[common_options()],
     )
     p.add_argument("--timesteps", type=int, default=None,
-                   help="total environment steps to train (default: n_timesteps of the config, sized for ~10 min on 2 cores)")
+                   help="total environment steps to train (default: n_timesteps of the config)")
     p.add_argument("--split", default="train", choices=("train", "test"),
                    help="cohort split to train on (needlesim.anatomy.cohort; default %(default)s); ignored with --scenes")
     p.add_argument("--train-limit", type=int, default=None, help="use only the first N training scenes")
