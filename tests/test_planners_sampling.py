@@ -342,3 +342,13 @@ def test_evaluation_seeds_the_sampling_planners_and_keeps_their_time_limit() -> 
     options = {spec.name: dict(spec.options) for spec in specs}
     assert options["rrt"] == {"seed": 3, "time_limit": 5.0}
     assert options["fastrrt"] == {"seed": 3} and options["aorrt"] == {"seed": 3}
+
+
+def test_evaluation_seeds_the_search_fallback_as_fastrrt() -> None:
+    """The search's fallback repeats fastrrt's search only with fastrrt's seed: the run seed."""
+    from needlesim.cli.evaluate import planner_specs
+
+    specs = planner_specs(["fastrrt", "sac", "sac-sampled", "ppo-search"], rrt_time_limit=None, seed=7, options=[])
+    options = {spec.name: dict(spec.options) for spec in specs}
+    assert options["fastrrt"] == options["sac-sampled"] == options["ppo-search"] == {"seed": 7}
+    assert options["sac"] == {}  # deterministic: nothing to seed

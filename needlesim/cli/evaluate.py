@@ -84,7 +84,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--planner-option", action="append", default=[], metavar="NAME.KEY=VALUE",
                         help="extra planner config field, e.g. sac.model_path=models/sac.zip; repeatable")
     parser.add_argument("--seed", type=int, default=DEFAULT_SEED,
-                        help=f"seed of the start points and of the OMPL planners (default {DEFAULT_SEED})")
+                        help=f"seed of the start points and of the planners that draw: OMPL, fastrrt, aorrt, rcs, "
+                        f"<algo>-sampled, <algo>-search (default {DEFAULT_SEED})")
     parser.add_argument("--side", default="either", choices=("either", "left", "right", "tumor"),
                         help="start region side (default: either, as the paper)")
     parser.add_argument("--workers", type=int, default=None,
@@ -136,11 +137,11 @@ def parse_option(text: str) -> tuple[str, str, Any]:
 
 def planner_specs(names: list[str], *, rrt_time_limit: float | None, seed: int, options: list[str]) -> list:
     """One :class:`PlannerSpec` per name with its options (OMPL planners get the time limit and
-    seed, fastrrt/aorrt/rcs the seed)."""
+    seed, fastrrt/aorrt/rcs and the sampled and search policy planners the seed)."""
     # lazy: keeps `needlesim --help` fast (loads FCL, trimesh, scipy, pandas)
     from needlesim.evaluation.runner import PlannerSpec
     from needlesim.planners import OMPL_ALGORITHMS, PLANNER_NAMES
-    from needlesim.planners.base import SEARCH_ALGORITHMS
+    from needlesim.planners.base import SAMPLED_POLICY_PLANNERS, SEARCH_ALGORITHMS, SEARCH_POLICY_PLANNERS
 
     if len(set(names)) != len(names):
         raise ValueError(f"--planners lists a name twice: {' '.join(names)}")
@@ -162,6 +163,10 @@ def planner_specs(names: list[str], *, rrt_time_limit: float | None, seed: int, 
                 kwargs.setdefault("time_limit", float(rrt_time_limit))
         elif name in SEARCH_ALGORITHMS:
             kwargs.setdefault("seed", seed)  # fastrrt/aorrt/rcs keep their own time limit (1 s)
+        elif name in SAMPLED_POLICY_PLANNERS + SEARCH_POLICY_PLANNERS:
+            # the policies' draws, and the search's fastrrt fallback, seeded as fastrrt is: the
+            # fallback then repeats the very search of this run's fastrrt
+            kwargs.setdefault("seed", seed)
         specs.append(PlannerSpec(name, tuple(sorted(kwargs.items()))))
     return specs
 
