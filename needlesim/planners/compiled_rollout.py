@@ -98,24 +98,23 @@ def actor_tables(actor: Any, activations: dict[Any, str]) -> ActorTables | str:
     trunk = layers(actor.layers)
     if isinstance(trunk, str):
         return trunk
-    mean = -1
-    if actor.mean_head:
+
+    def head(sequence: list[tuple[str, Any]] | None, what: str) -> int | str:
+        """The row of a one-linear-layer head (-1 when there is none), or why it is not one."""
+        if not sequence:
+            return -1
         before = len(rows)
-        result = layers(actor.mean_head)
+        result = layers(sequence)
         if isinstance(result, str):
             return result
-        if result != 1:
-            return "the actor's mean head is not one linear layer"
-        mean = before
-    log_std_row = -1
-    if actor._log_std_head is not None:
-        before = len(rows)
-        result = layers(actor._log_std_head)
-        if isinstance(result, str):
-            return result
-        if result != 1:
-            return "the actor's log-std head is not one linear layer"
-        log_std_row = before
+        return before if result == 1 else f"the actor's {what} head is not one linear layer"
+
+    mean = head(actor.mean_head, "mean")
+    if isinstance(mean, str):
+        return mean
+    log_std_row = head(actor._log_std_head, "log-std")
+    if isinstance(log_std_row, str):
+        return log_std_row
     kind = rk.STD_HEAD if log_std_row >= 0 else rk.STD_CONSTANT if actor._log_std is not None else rk.STD_FIXED
     ints = np.zeros(rk.I_SIZE, dtype=np.int64)
     ints[[rk.I_TRUNK, rk.I_MEAN, rk.I_LOG_STD, rk.I_SQUASH, rk.I_STD_KIND]] = (

@@ -101,6 +101,27 @@ def pack_grid(grids: Any) -> GridPack:
 
 
 # --------------------------------------------------------------------------- geometry
+def corner_blend(flat, index, offsets, tx, ty, tz):
+    """Trilinear blend (grid quanta) of the 8 voxel corners at ``flat[index + offsets[3:11]]``
+    with fractions ``tx, ty, tz`` in [0, 1]: the interpolation of :meth:`ClearanceGrids.at`
+    (``offsets`` is one grid's row of :attr:`GridPack.ints`)."""
+    a0 = float(flat[index + offsets[3]])
+    a1 = float(flat[index + offsets[4]])
+    c0 = float(flat[index + offsets[5]])
+    c1 = float(flat[index + offsets[6]])
+    d0 = float(flat[index + offsets[7]])
+    d1 = float(flat[index + offsets[8]])
+    e0 = float(flat[index + offsets[9]])
+    e1 = float(flat[index + offsets[10]])
+    v00 = a0 + (a1 - a0) * tz
+    v01 = c0 + (c1 - c0) * tz
+    v10 = d0 + (d1 - d0) * tz
+    v11 = e0 + (e1 - e0) * tz
+    v0 = v00 + (v01 - v00) * ty
+    v1 = v10 + (v11 - v10) * ty
+    return v0 + (v1 - v0) * tx
+
+
 def grid_value(flat, gf, gi, aff, fwd, x, y, z):
     """Signed clearance (mm) at one point: :meth:`ClearanceGrids.at`'s arithmetic."""
     u0 = aff[0, 0] * x + aff[0, 1] * y + aff[0, 2] * z + aff[0, 3]
@@ -119,21 +140,7 @@ def grid_value(flat, gf, gi, aff, fwd, x, y, z):
         o1 = l1 - min(max(l1, 0.0), gf[g, 4])
         o2 = l2 - min(max(l2, 0.0), gf[g, 5])
         index = gi[g, 0] + int(b0) * gi[g, 1] + int(b1) * gi[g, 2] + int(b2)
-        a0 = float(flat[index + gi[g, 3]])
-        a1 = float(flat[index + gi[g, 4]])
-        c0 = float(flat[index + gi[g, 5]])
-        c1 = float(flat[index + gi[g, 6]])
-        d0 = float(flat[index + gi[g, 7]])
-        d1 = float(flat[index + gi[g, 8]])
-        e0 = float(flat[index + gi[g, 9]])
-        e1 = float(flat[index + gi[g, 10]])
-        v00 = a0 + (a1 - a0) * tz
-        v01 = c0 + (c1 - c0) * tz
-        v10 = d0 + (d1 - d0) * tz
-        v11 = e0 + (e1 - e0) * tz
-        v0 = v00 + (v01 - v00) * ty
-        v1 = v10 + (v11 - v10) * ty
-        value = (v0 + (v1 - v0) * tx) * QUANTUM
+        value = corner_blend(flat, index, gi[g], tx, ty, tz) * QUANTUM
         if o0 != 0.0 or o1 != 0.0 or o2 != 0.0:
             dx = fwd[0, 0] * o0 + fwd[0, 1] * o1 + fwd[0, 2] * o2
             dy = fwd[1, 0] * o0 + fwd[1, 1] * o1 + fwd[1, 2] * o2
@@ -755,7 +762,7 @@ def rcs_search(positions, quaternions, parents, rolls, kappas, depths, costs, cl
             return IMPROVED
 
 
-_KERNELS = ("grid_value", "step_one", "heading_of", "to_local", "reachable_one", "grid_step", "step_penalty",
+_KERNELS = ("corner_blend", "grid_value", "step_one", "heading_of", "to_local", "reachable_one", "grid_step", "step_penalty",
             "arc_choose", "choose_controls", "grow_extend", "cone_reachable", "in_obstacle_voxel", "cell_key", "hash_slot",
             "heap_push", "heap_pop",
             "rcs_search")
@@ -850,16 +857,26 @@ def load_kernels() -> Kernels | None:
     """The compiled kernels, or None (with a RuntimeWarning, once per process) when numba is
     not installed, ``NEEDLESIM_NO_NUMBA`` is set, or a kernel fails to build or to run on
     its warm-up problem; callers then use their numpy path."""
-    if os.environ.get("NEEDLESIM_NO_NUMBA"):
-        return None
-    try:
+    def build() -> Kernels:
         compiled = compile_module(globals(), _KERNELS)
         kernels = Kernels(compiled["arc_choose"], compiled["choose_controls"], compiled["grow_extend"],
                           compiled["rcs_search"], True)
         _warm(kernels)
         return kernels
+
+    return build_or_warn(build, "compiled planner kernels", "the planners use their numpy path (same results, slower)")
+
+
+def build_or_warn(build: Callable[[], Any], what: str, fallback: str) -> Any | None:
+    """``build()`` (compile and warm some kernels), or None with one RuntimeWarning naming
+    ``what`` and the ``fallback`` when ``NEEDLESIM_NO_NUMBA`` is set (None, silently) or the
+    build fails (numba missing: the message names the ``fast`` extra)."""
+    if os.environ.get("NEEDLESIM_NO_NUMBA"):
+        return None
+    try:
+        return build()
     except Exception as error:  # noqa: BLE001 -- any build failure means "use numpy"
         extra = missing_extra_message(error, "this")  # names the 'fast' extra
-        warnings.warn(f"needlesim: compiled planner kernels unavailable ({extra or f'{type(error).__name__}: {error}'}); "
-                      "the planners use their numpy path (same results, slower)", RuntimeWarning, stacklevel=2)
+        warnings.warn(f"needlesim: {what} unavailable ({extra or f'{type(error).__name__}: {error}'}); {fallback}",
+                      RuntimeWarning, stacklevel=3)
         return None

@@ -30,14 +30,11 @@ from __future__ import annotations
 
 import functools
 import math
-import os
-import warnings
 from typing import Any, Callable
 
 import numpy as np
 
-from needlesim.extras import missing_extra_message
-from needlesim.planners.kernels import QUANTUM, compile_module, step_one
+from needlesim.planners.kernels import QUANTUM, build_or_warn, compile_module, corner_blend, step_one
 
 __all__ = ["DONE", "NEED_EXACT", "ACTIVATIONS", "load_rollout_kernel"]
 
@@ -84,21 +81,7 @@ def bank_point(flat, gfloat, gint, gscene, s, x, y, z, out):
         o1 = l1 - min(max(l1, 0.0), f[4])
         o2 = l2 - min(max(l2, 0.0), f[5])
         index = g[0] + int(b0) * g[1] + int(b1) * g[2] + int(b2)
-        a0 = float(flat[index + g[3]])
-        a1 = float(flat[index + g[4]])
-        c0 = float(flat[index + g[5]])
-        c1 = float(flat[index + g[6]])
-        d0 = float(flat[index + g[7]])
-        d1 = float(flat[index + g[8]])
-        e0 = float(flat[index + g[9]])
-        e1 = float(flat[index + g[10]])
-        v00 = a0 + (a1 - a0) * tz
-        v01 = c0 + (c1 - c0) * tz
-        v10 = d0 + (d1 - d0) * tz
-        v11 = e0 + (e1 - e0) * tz
-        v0 = v00 + (v01 - v00) * ty
-        v1 = v10 + (v11 - v10) * ty
-        looked = (v0 + (v1 - v0) * tx) * QUANTUM
+        looked = corner_blend(flat, index, g, tx, ty, tz) * QUANTUM
         value = looked
         outside = o0 != 0.0 or o1 != 0.0 or o2 != 0.0
         if outside:
@@ -399,7 +382,7 @@ def policy_step(state, fp, ip, scene_of, sampled, tilted, rot, start_pos, conj, 
         state[S_STEP] = t + 1
 
 
-_KERNELS = ("step_one", "bank_point", "ball_clear", "sphere_entry", "dense", "actor_means", "box_action",
+_KERNELS = ("corner_blend", "step_one", "bank_point", "ball_clear", "sphere_entry", "dense", "actor_means", "box_action",
             "goal_observation", "policy_step")
 
 
@@ -449,16 +432,11 @@ def load_rollout_kernel() -> Callable[..., int] | None:
     """The compiled :func:`policy_step`, or None (with a RuntimeWarning, once per process) when
     numba is not installed, ``NEEDLESIM_NO_NUMBA`` is set or the kernel fails to build or to
     run on its warm-up problem; the rollout then uses its numpy path."""
-    if os.environ.get("NEEDLESIM_NO_NUMBA"):
-        return None
-    try:
+    def build() -> Callable[..., int]:
         namespace: dict[str, Any] = dict(globals())
         namespace["step_one"] = step_one
         kernel = compile_module(namespace, _KERNELS)["policy_step"]
         _warm(kernel)
         return kernel
-    except Exception as error:  # noqa: BLE001 -- any build failure means "use numpy"
-        extra = missing_extra_message(error, "this")  # names the 'fast' extra
-        warnings.warn(f"needlesim: compiled policy rollout unavailable ({extra or f'{type(error).__name__}: {error}'}); "
-                      "the policy planners use the numpy rollout (same results, slower)", RuntimeWarning, stacklevel=2)
-        return None
+
+    return build_or_warn(build, "compiled policy rollout", "the policy planners use the numpy rollout (same results, slower)")
