@@ -365,10 +365,10 @@ class PolicyPlanner:
             self._banks[key] = cached
         return cached[1]
 
-    def _grids(self, contexts: list[Any]) -> Any:
+    def _grids(self, contexts: list[Any], path: str) -> Any:
         """The compiled rollout's tables of :meth:`_bank`'s bank (built once per bank, set-up;
-        None when the rollout runs in numpy)."""
-        if rollout_path(self.env_config, self._actor, contexts) != "compiled":
+        None when the rollout runs in numpy: ``path``, :func:`rollout_path` of ``contexts``)."""
+        if path != "compiled":
             return None
         bank = self._bank(contexts)
         cached = self._grid_tables.get(id(bank))
@@ -438,7 +438,8 @@ class PolicyPlanner:
         scene_of = np.repeat([j[3] for j in jobs], k)
         poses = np.repeat(np.stack([j[2] for j in jobs]), k, axis=0)  # (M, 7) start poses
         explore = np.tile(np.arange(k) > 0, len(jobs))
-        grids = self._grids(contexts)
+        path = rollout_path(config, self._actor, contexts)
+        grids = self._grids(contexts, path)
         records, elapsed = rollout(contexts, scene_of, poses[:, :3], config, self._actor, self._bank(contexts),
                                    explore=explore, rng=np.random.default_rng(self.config.seed),
                                    quaternions=poses[:, 3:], grids=grids)
@@ -447,7 +448,7 @@ class PolicyPlanner:
                 "observation": config.observation, "action_mode": config.action_mode,
                 "rollout": "batched", "batch_size": len(jobs), "batch_rollout_s": elapsed, "samples": k,
                 "temperature": self.config.temperature,
-                "rollout_path": rollout_path(config, self._actor, contexts)}
+                "rollout_path": path}
         if self.config_note:
             info["note"] = self.config_note
         for index, (p, slot, _, c) in enumerate(jobs):

@@ -237,7 +237,8 @@ class _BatchSearch:
         self.planner, self.config, self.env_config = planner, planner.config, planner.env_config
         self.contexts, self.centres = contexts, centres
         self.bank = planner._bank(contexts)
-        self.grids = planner._grids(contexts)  # the compiled rollout's tables (set-up), or None
+        self.rollout_path = rollout_path(planner.env_config, planner._actor, contexts)
+        self.grids = planner._grids(contexts, self.rollout_path)  # the compiled rollout's tables (set-up), or None
         self.critic: NumpyCritic = planner._critic  # type: ignore[assignment]
         self.actor = planner._actor
         self.jobs = jobs
@@ -569,7 +570,7 @@ class _BatchSearch:
                 "first_solution_time":
                 None if math.isnan(self.first_solution[job]) else float(self.first_solution[job]),
                 "fallback_used": False,
-                "rollout_path": rollout_path(env, self.actor, self.contexts), **self.counts}
+                "rollout_path": self.rollout_path, **self.counts}
         if planner.config_note:
             info["note"] = planner.config_note
         fallback = self.fallback[job]
