@@ -129,3 +129,21 @@ def test_a_kernel_that_fails_to_build_falls_back_to_numpy_with_a_warning(blocked
     assert rcs_python.info["compiled"] is False and rcs_compiled.info["compiled"] is True
     assert rcs_python.info["levels"][0]["outcome"] == rcs_compiled.info["levels"][0]["outcome"] == "solved"
     np.testing.assert_allclose(rcs_python.poses, rcs_compiled.poses, rtol=0, atol=1e-9)
+
+
+def test_build_or_warn_returns_the_build_or_none_with_one_warning(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A failing kernel build falls back (None) with a warning naming what and the fallback;
+    NEEDLESIM_NO_NUMBA skips the build silently."""
+    build_or_warn = kn.build_or_warn
+    monkeypatch.delenv("NEEDLESIM_NO_NUMBA", raising=False)
+    assert build_or_warn(lambda: "kernels", "compiled x", "use numpy") == "kernels"
+
+    def broken() -> None:
+        raise RuntimeError("no LLVM")
+
+    with pytest.warns(RuntimeWarning, match=r"compiled x unavailable \(RuntimeError: no LLVM\); use numpy"):
+        assert build_or_warn(broken, "compiled x", "use numpy") is None
+    monkeypatch.setenv("NEEDLESIM_NO_NUMBA", "1")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert build_or_warn(broken, "compiled x", "use numpy") is None
